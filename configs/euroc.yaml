@@ -1,0 +1,38 @@
+# EuRoC MAV (ASL/ETH) VI-Sensor: cam0 (MT9M034, 752x480 mono, 20 Hz) and ADIS16448 IMU (200 Hz).
+# Camera and IMU values from the dataset's mav0/cam0/sensor.yaml and mav0/imu0/sensor.yaml.
+camera:
+  model: pinhole
+  distortion_model: radtan
+  intrinsics: [458.654, 457.296, 367.215, 248.375]          # fu, fv, cu, cv [px]
+  distortion_coeffs: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]  # k1 k2 p1 p2
+  resolution: [752, 480]                                    # width, height [px]
+  T_body_cam:                                               # camera -> body (EuRoC T_BS)
+    - [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975]
+    - [0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768]
+    - [-0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949]
+    - [0.0, 0.0, 0.0, 1.0]
+imu:
+  rate_hz: 200.0
+  gravity: 9.81            # m/s^2
+  max_gap_s: 0.05          # s
+static_init:
+  duration_s: 1.0          # s of still data averaged
+  max_gyro_std: 0.01       # rad/s
+  max_accel_std: 0.1       # m/s^2
+filter:
+  max_clones: 20
+  max_features: 200
+  max_imu_per_frame: 32
+noise:
+  gyro_noise_density: 1.6968e-04     # rad/s/sqrt(Hz)   (sensor.yaml gyroscope_noise_density)
+  accel_noise_density: 2.0e-03       # m/s^2/sqrt(Hz)   (accelerometer_noise_density)
+  gyro_drift_noise: 1.9393e-05       # rad/s^2/sqrt(Hz) (gyroscope_random_walk)
+  accel_bias_noise: 3.0e-03          # m/s^3/sqrt(Hz)   (accelerometer_random_walk)
+  tau_gyro: 3600.0                   # s
+  tau_accel: 3600.0                  # s
+  pixel_noise: 1.0                   # px
+  init_sigma_attitude: 0.01          # rad
+  init_sigma_velocity: 0.05          # m/s
+  init_sigma_position: 0.01          # m
+  init_sigma_gyro_drift: 0.01        # rad/s
+  init_sigma_accel_bias: 0.1         # m/s^2

@@ -1,0 +1,294 @@
+"""Configuration: static settings as frozen dataclasses, tunable noise as a pytree.
+
+`load_config` reads the project's YAML format strictly: every key of every section must be
+present and spelt right, with the right type, and every noise parameter positive; an error
+names the file and the dotted key. `load_kalibr` takes the camera and IMU from Kalibr
+``imucam`` / ``imu`` chain files instead. The jitted filter sees `Config` as a static argument
+except `Config.noise`, a `NoiseParams` pytree of positive leaves that optax may tune.
+"""
+
+import dataclasses
+import difflib
+import math
+import typing
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration file is malformed; the message names the file and the key."""
+
+
+class NoiseParams(NamedTuple):
+    """Tunable noise model (every leaf > 0). Densities are continuous-time, per axis."""
+
+    gyro_noise_density: float  # rad/s/sqrt(Hz), white noise on the rate
+    accel_noise_density: float  # m/s^2/sqrt(Hz), white noise on the specific force
+    gyro_drift_noise: float  # rad/s^2/sqrt(Hz), driving noise of the Markov gyro drift
+    accel_bias_noise: float  # m/s^3/sqrt(Hz), driving noise of the Markov accel bias
+    tau_gyro: float  # s, correlation time of the gyro drift (eq 8)
+    tau_accel: float  # s, correlation time of the accel bias (eq 8)
+    pixel_noise: float  # px, std of a feature measurement
+    init_sigma_attitude: float  # rad, initial std of roll/pitch/yaw error
+    init_sigma_velocity: float  # m/s
+    init_sigma_position: float  # m
+    init_sigma_gyro_drift: float  # rad/s
+    init_sigma_accel_bias: float  # m/s^2
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """Monocular camera: pinhole intrinsics, lens distortion, extrinsic to the body (IMU)."""
+
+    model: str  # "pinhole"
+    distortion_model: str  # "radtan" or "equidistant"
+    intrinsics: tuple[float, float, float, float]  # fu, fv, cu, cv in px
+    distortion_coeffs: tuple[float, float, float, float]  # radtan k1 k2 p1 p2 / equi k1..k4
+    resolution: tuple[int, int]  # width, height in px
+    T_body_cam: tuple[tuple[float, float, float, float], ...]  # 4x4, camera -> body
+
+    def __post_init__(self):
+        if self.model != "pinhole":
+            raise ValueError(f"camera.model must be 'pinhole', got {self.model!r}")
+        if self.distortion_model not in ("radtan", "equidistant"):
+            raise ValueError(
+                f"camera.distortion_model must be 'radtan' or 'equidistant', "
+                f"got {self.distortion_model!r}"
+            )
+        T = np.asarray(self.T_body_cam, dtype=float)
+        if T.shape != (4, 4):
+            raise ValueError(f"camera.T_body_cam must be 4x4, got shape {T.shape}")
+        R = T[:3, :3]
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ValueError("camera.T_body_cam: its rotation block is not a rotation matrix")
+
+    @property
+    def R_bc(self) -> np.ndarray:
+        """Rotation camera -> body."""
+        return np.asarray(self.T_body_cam, dtype=float)[:3, :3]
+
+    @property
+    def p_bc(self) -> np.ndarray:
+        """Camera origin in the body frame (m)."""
+        return np.asarray(self.T_body_cam, dtype=float)[:3, 3]
+
+
+@dataclasses.dataclass(frozen=True)
+class ImuConfig:
+    """IMU stream properties."""
+
+    rate_hz: float  # nominal sample rate
+    gravity: float  # m/s^2, magnitude of g_n = [0, 0, -gravity]
+    max_gap_s: float  # s, longest tolerated gap between two IMU samples
+
+
+@dataclasses.dataclass(frozen=True)
+class StaticInitConfig:
+    """Static initialization from a still interval."""
+
+    duration_s: float  # s, length of the still interval averaged
+    max_gyro_std: float  # rad/s, per-axis std above which the interval is not still
+    max_accel_std: float  # m/s^2, per-axis std above which the interval is not still
+
+
+@dataclasses.dataclass(frozen=True)
+class FilterConfig:
+    """Static capacities (array shapes under jit) and switches."""
+
+    max_clones: int  # N_max, camera clones in the window
+    max_features: int  # F_max, feature tracks per frame
+    max_imu_per_frame: int  # IMU intervals between two frames (padding capacity)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The whole configuration. Hashable except `noise`, which is the tunable pytree."""
+
+    camera: CameraConfig
+    imu: ImuConfig
+    static_init: StaticInitConfig
+    filter: FilterConfig
+    noise: NoiseParams
+
+    def __post_init__(self):
+        for name, value in self.noise._asdict().items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"noise.{name} must be a positive finite number, got {value}")
+        if self.filter.max_clones < 2:
+            raise ValueError("filter.max_clones must be at least 2")
+
+
+def _read_yaml(path: Path) -> dict:
+    """YAML mapping of a file; tolerates the OpenCV/Kalibr ``%YAML:1.0`` first line."""
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    if text.startswith("%YAML:"):
+        text = text.split("\n", 1)[1] if "\n" in text else ""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def _convert(hint, value, where: str):
+    """``value`` converted to the type ``hint``; raises TypeError naming nothing (caller does)."""
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint) or (isinstance(hint, type) and issubclass(hint, tuple)
+                                          and hasattr(hint, "_fields")):
+        return _build(hint, value, where)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, (list, tuple)):
+            raise TypeError(f"expected a list, got {type(value).__name__}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise TypeError(f"expected {len(args)} entries, got {len(value)}")
+        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError(f"expected a number, got {type(value).__name__}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError(f"expected an integer, got {type(value).__name__}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise TypeError(f"expected a string, got {type(value).__name__}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise TypeError(f"expected true or false, got {type(value).__name__}")
+        return value
+    raise TypeError(f"unsupported type {hint}")
+
+
+class _KeyError(Exception):
+    """Internal: a schema violation at a dotted key."""
+
+    def __init__(self, key: str, message: str):
+        super().__init__(f"key '{key}': {message}")
+        self.key = key
+
+
+def _build(cls, data, where: str):
+    """Instance of the dataclass or NamedTuple ``cls`` from a mapping, strictly."""
+    if not isinstance(data, dict):
+        raise _KeyError(where or "<top>", f"expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = list(hints) if not dataclasses.is_dataclass(cls) else [
+        f.name for f in dataclasses.fields(cls)]
+    prefix = f"{where}." if where else ""
+    for key in data:
+        if key not in hints:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f" (did you mean '{prefix}{close[0]}'?)" if close else ""
+            raise _KeyError(f"{prefix}{key}", f"unknown key{hint}")
+    values = {}
+    for name in names:
+        if name not in data:
+            raise _KeyError(f"{prefix}{name}", "missing")
+        try:
+            values[name] = _convert(hints[name], data[name], f"{prefix}{name}")
+        except TypeError as err:
+            raise _KeyError(f"{prefix}{name}", str(err)) from None
+    try:
+        return cls(**values)
+    except ValueError as err:
+        raise _KeyError(where or "<top>", str(err)) from None
+
+
+def config_from_dict(data: dict, source: str = "<dict>") -> Config:
+    """Strictly validated `Config` from a nested mapping; errors name ``source`` and the key."""
+    try:
+        return _build(Config, data, "")
+    except _KeyError as err:
+        raise ConfigError(f"{source}: {err}") from None
+
+
+def config_to_dict(config: Config) -> dict:
+    """Nested plain mapping of a `Config`, the inverse of `config_from_dict`."""
+
+    def plain(x):
+        if dataclasses.is_dataclass(x):
+            return {f.name: plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+        if isinstance(x, tuple) and hasattr(x, "_fields"):
+            return {k: plain(v) for k, v in x._asdict().items()}
+        if isinstance(x, tuple):
+            return [plain(v) for v in x]
+        return float(x) if isinstance(x, (float, np.floating)) else x
+
+    return plain(config)
+
+
+def load_config(path) -> Config:
+    """`Config` from the project's YAML file at ``path`` (strict schema)."""
+    path = Path(path)
+    return config_from_dict(_read_yaml(path), str(path))
+
+
+def save_config(config: Config, path) -> None:
+    """Write ``config`` as YAML that `load_config` reads back."""
+    Path(path).write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
+
+
+def default_config_path() -> Path:
+    """The shipped EuRoC configuration."""
+    return Path(__file__).parent / "configs" / "euroc.yaml"
+
+
+def _kalibr_get(data: dict, key: str, path: Path, section: str):
+    if key not in data:
+        raise ConfigError(f"{path}: key '{section}.{key}': missing")
+    return data[key]
+
+
+def load_kalibr(imucam_path, imu_path=None, base: Config | None = None) -> Config:
+    """`Config` with camera (and IMU noise) from Kalibr chain files, the rest from ``base``.
+
+    ``imucam_path``: a Kalibr camchain-imucam yaml; its ``cam0`` is used (``T_imu_cam`` is
+    camera -> IMU). ``imu_path``: a Kalibr imu yaml whose ``imu0`` gives the white-noise
+    densities and random walks (taken as the Markov driving noises) and the rate.
+    """
+    base = base if base is not None else load_config(default_config_path())
+    imucam_path = Path(imucam_path)
+    cam = _read_yaml(imucam_path).get("cam0")
+    if not isinstance(cam, dict):
+        raise ConfigError(f"{imucam_path}: key 'cam0': missing")
+    model = _kalibr_get(cam, "distortion_model", imucam_path, "cam0")
+    model = {"radtan": "radtan", "equidistant": "equidistant", "equi": "equidistant"}.get(model)
+    if model is None:
+        raise ConfigError(f"{imucam_path}: key 'cam0.distortion_model': unsupported model")
+    fields = {
+        "model": _kalibr_get(cam, "camera_model", imucam_path, "cam0"),
+        "distortion_model": model,
+        "intrinsics": _kalibr_get(cam, "intrinsics", imucam_path, "cam0"),
+        "distortion_coeffs": _kalibr_get(cam, "distortion_coeffs", imucam_path, "cam0"),
+        "resolution": _kalibr_get(cam, "resolution", imucam_path, "cam0"),
+        "T_body_cam": _kalibr_get(cam, "T_imu_cam", imucam_path, "cam0"),
+    }
+    data = config_to_dict(base)
+    data["camera"] = fields
+    if imu_path is not None:
+        imu_path = Path(imu_path)
+        imu = _read_yaml(imu_path).get("imu0")
+        if not isinstance(imu, dict):
+            raise ConfigError(f"{imu_path}: key 'imu0': missing")
+        for ours, theirs in [
+            ("gyro_noise_density", "gyroscope_noise_density"),
+            ("accel_noise_density", "accelerometer_noise_density"),
+            ("gyro_drift_noise", "gyroscope_random_walk"),
+            ("accel_bias_noise", "accelerometer_random_walk"),
+        ]:
+            data["noise"][ours] = _kalibr_get(imu, theirs, imu_path, "imu0")
+        data["imu"]["rate_hz"] = _kalibr_get(imu, "update_rate", imu_path, "imu0")
+    return config_from_dict(data, str(imucam_path if imu_path is None else imu_path))
