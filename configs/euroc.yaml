@@ -16,9 +16,9 @@ imu:
   gravity: 9.81            # m/s^2
   max_gap_s: 0.05          # s
 static_init:
-  duration_s: 1.0          # s of still data averaged
-  max_gyro_std: 0.01       # rad/s
-  max_accel_std: 0.1       # m/s^2
+  duration_s: 2.0          # s of still data averaged
+  max_gyro_std: 0.02       # rad/s, std of 0.1 s means
+  max_accel_std: 0.2       # m/s^2, std of 0.1 s means
 filter:
   max_clones: 20
   max_features: 200

@@ -90,8 +90,8 @@ class StaticInitConfig:
     """Static initialization from a still interval."""
 
     duration_s: float  # s, length of the still interval averaged
-    max_gyro_std: float  # rad/s, per-axis std above which the interval is not still
-    max_accel_std: float  # m/s^2, per-axis std above which the interval is not still
+    max_gyro_std: float  # rad/s, per-axis std of 0.1 s means above which it is not still
+    max_accel_std: float  # m/s^2, per-axis std of 0.1 s means above which it is not still
 
 
 @dataclasses.dataclass(frozen=True)

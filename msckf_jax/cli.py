@@ -1,0 +1,29 @@
+"""The ``msckf-jax`` command."""
+
+import argparse
+import sys
+
+from msckf_jax import __version__
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="msckf-jax",
+        description="Differentiable MSCKF visual-inertial odometry in JAX.",
+    )
+    parser.add_argument("--version", action="version", version=f"msckf-jax {__version__}")
+    parser.add_subparsers(dest="command", metavar="COMMAND")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
