@@ -23,6 +23,12 @@ filter:
   max_clones: 20
   max_features: 200
   max_imu_per_frame: 32
+  max_update_features: 40
+  gn_iterations: 8
+  min_depth: 0.2            # m
+  max_depth: 60.0           # m
+  min_parallax_deg: 1.0     # deg
+  zupt_max_disparity_px: 0.5
 noise:
   gyro_noise_density: 1.6968e-04     # rad/s/sqrt(Hz)   (sensor.yaml gyroscope_noise_density)
   accel_noise_density: 2.0e-03       # m/s^2/sqrt(Hz)   (accelerometer_noise_density)
@@ -36,3 +42,4 @@ noise:
   init_sigma_position: 0.01          # m
   init_sigma_gyro_drift: 0.01        # rad/s
   init_sigma_accel_bias: 0.1         # m/s^2
+  zupt_sigma_velocity: 0.01          # m/s

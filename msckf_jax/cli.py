@@ -3,7 +3,7 @@
 import argparse
 import sys
 
-from msckf_jax import __version__
+from msckf_jax import __version__, replay_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -12,7 +12,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Differentiable MSCKF visual-inertial odometry in JAX.",
     )
     parser.add_argument("--version", action="version", version=f"msckf-jax {__version__}")
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    replay_cli.add_parsers(sub)
     return parser
 
 

@@ -37,6 +37,7 @@ class NoiseParams(NamedTuple):
     init_sigma_position: float  # m
     init_sigma_gyro_drift: float  # rad/s
     init_sigma_accel_bias: float  # m/s^2
+    zupt_sigma_velocity: float  # m/s, std of the zero-velocity pseudo-measurement
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +102,12 @@ class FilterConfig:
     max_clones: int  # N_max, camera clones in the window
     max_features: int  # F_max, feature tracks per frame
     max_imu_per_frame: int  # IMU intervals between two frames (padding capacity)
+    max_update_features: int  # K, features in one MSCKF update (largest compiled bucket)
+    gn_iterations: int  # Gauss-Newton iterations of the inverse-depth triangulation
+    min_depth: float  # m, nearest accepted feature depth in any observing camera
+    max_depth: float  # m, farthest accepted feature depth
+    min_parallax_deg: float  # deg, smallest accepted angle between two observing rays
+    zupt_max_disparity_px: float  # px, median feature motion below which a frame is still
 
 
 @dataclasses.dataclass(frozen=True)

@@ -39,12 +39,20 @@ class CloneWindow(NamedTuple):
     valid: jnp.ndarray  # (N,) bool
 
 
+class TrackTable(NamedTuple):
+    """Feature observations in fixed rows, one column per clone slot (DESIGN.md section 5)."""
+
+    xy: jnp.ndarray  # (F, N, 2) undistorted normalized coordinates
+    obs: jnp.ndarray  # (F, N) bool, row f was seen in the clone of slot n
+
+
 class FilterState(NamedTuple):
     """Everything the filter carries from one step to the next."""
 
     nav: NavState
     clones: CloneWindow
     P: jnp.ndarray  # (15 + 6N, 15 + 6N) error-state covariance
+    tracks: TrackTable
 
 
 def state_dim(max_clones: int) -> int:
@@ -88,6 +96,8 @@ def initial_covariance(noise, max_clones: int) -> jnp.ndarray:
     return jnp.diag(sig**2)
 
 
-def initial_state(nav: NavState, noise, max_clones: int) -> FilterState:
-    """Filter state with an empty window and the configured initial uncertainty."""
-    return FilterState(nav, empty_window(max_clones), initial_covariance(noise, max_clones))
+def initial_state(nav: NavState, noise, max_clones: int, max_features: int) -> FilterState:
+    """Filter state with an empty window, no tracks, and the configured initial uncertainty."""
+    tracks = TrackTable(jnp.zeros((max_features, max_clones, 2)),
+                        jnp.zeros((max_features, max_clones), dtype=bool))
+    return FilterState(nav, empty_window(max_clones), initial_covariance(noise, max_clones), tracks)

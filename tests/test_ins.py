@@ -117,7 +117,8 @@ def test_covariance_stays_spd_over_1e5_steps(config):
     gyro = 10.0 * np.sin(np.outer(t, [1.3, 0.7, 2.1]) + rng.uniform(0, 6, 3))
     accel = 50.0 * np.cos(np.outer(t, [0.9, 1.7, 0.4]) + rng.uniform(0, 6, 3))
     chunk = ins.ImuChunk(jnp.full(n, 0.005), jnp.asarray(gyro), jnp.asarray(accel))
-    state = initial_state(_random_nav(rng), config.noise, config.filter.max_clones)
+    state = initial_state(_random_nav(rng), config.noise, config.filter.max_clones,
+                          config.filter.max_features)
     out = ins.propagate_jit(state, chunk, config.noise, gravity=GRAVITY)
     P = np.asarray(out.P[:15, :15])
     assert np.all(np.isfinite(P))
@@ -126,7 +127,8 @@ def test_covariance_stays_spd_over_1e5_steps(config):
 
 
 def test_padding_intervals_are_identity(config):
-    state = initial_state(_random_nav(RNG), config.noise, config.filter.max_clones)
+    state = initial_state(_random_nav(RNG), config.noise, config.filter.max_clones,
+                          config.filter.max_features)
     chunk = ins.ImuChunk(jnp.zeros(8), jnp.ones((8, 3)), jnp.ones((8, 3)))
     out = ins.propagate_jit(state, chunk, config.noise, gravity=GRAVITY)
     for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(state)):
@@ -149,7 +151,8 @@ def test_imu_chunks_any_spacing():
 
 
 def test_no_recompilation_between_calls(config):
-    state = initial_state(_random_nav(RNG), config.noise, config.filter.max_clones)
+    state = initial_state(_random_nav(RNG), config.noise, config.filter.max_clones,
+                          config.filter.max_features)
     K = config.filter.max_imu_per_frame
     traces = []
 

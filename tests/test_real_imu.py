@@ -22,7 +22,7 @@ GT_START_SIGMAS = dict(init_sigma_attitude=0.005, init_sigma_velocity=0.02,
 def dead_reckon(tracks, gt, i0, i1, config):
     noise = config.noise._replace(**GT_START_SIGMAS)
     nav = nav_state(gt.t[i0], gt.q_nb[i0], gt.v_n[i0], gt.p_n[i0], gt.bg_b[i0], gt.ba_b[i0])
-    state = initial_state(nav, noise, config.filter.max_clones)
+    state = initial_state(nav, noise, config.filter.max_clones, config.filter.max_features)
     for chunk in ins.imu_chunks(tracks.imu_t, tracks.gyro_b, tracks.accel_b, gt.t[i0], gt.t[i1],
                                 config.filter.max_imu_per_frame):
         state = ins.propagate_jit(state, chunk, noise, gravity=config.imu.gravity)

@@ -1,0 +1,84 @@
+"""The filter as pure functions: ``init``, ``propagate``, ``on_frame`` (optax-style factory)."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from msckf_jax import ins
+from msckf_jax.augment import augment
+from msckf_jax.config import Config
+from msckf_jax.state import FilterState, NavState, initial_state
+from msckf_jax.track_table import FramePlan
+from msckf_jax.triangulate import OK
+from msckf_jax.update import msckf_update, zero_velocity_update
+from msckf_jax.window import clear_rows, marginalize, record_observations
+
+
+class FrameReport(NamedTuple):
+    """Per-frame outcome of the update."""
+
+    used: jnp.ndarray  # () features fused
+    gated: jnp.ndarray  # () triangulated features rejected by the chi-square gate
+    failed: jnp.ndarray  # () features whose triangulation failed (status != OK)
+    nis: jnp.ndarray  # () summed NIS of the fused features
+    dof: jnp.ndarray  # () summed degrees of freedom of the fused features
+    still: jnp.ndarray  # () bool, a zero-velocity update was applied
+
+
+class Filter(NamedTuple):
+    """``init(nav, noise) -> state``; ``propagate(state, chunk, noise)``;
+    ``on_frame(state, plan, noise) -> (state, report)``."""
+
+    init: callable
+    propagate: callable
+    on_frame: callable
+
+
+def make_filter(config: Config) -> Filter:
+    """The jit-compiled filter for the static settings of ``config`` (noise stays an argument)."""
+    fcfg = config.filter
+    R_bc = jnp.asarray(config.camera.R_bc)
+    p_bc = jnp.asarray(config.camera.p_bc)
+    fu, fv = config.camera.intrinsics[:2]
+    focal = 0.5 * (fu + fv)
+    gravity = config.imu.gravity
+
+    def init(nav: NavState, noise) -> FilterState:
+        return initial_state(nav, noise, fcfg.max_clones, fcfg.max_features)
+
+    def propagate(state, chunk, noise):
+        return ins.propagate(state, chunk, noise, gravity)
+
+    def on_frame(state: FilterState, plan: FramePlan, noise):
+        state = jax.lax.cond(plan.still, lambda s: zero_velocity_update(s, noise), lambda s: s,
+                             state)
+        if plan.update_rows.shape[0] > 0:
+            state, rep = msckf_update(state, plan.update_rows, plan.update_valid, noise, fcfg,
+                                      focal)
+            tried = plan.update_valid
+            report = FrameReport(
+                used=jnp.sum(rep.accepted),
+                gated=jnp.sum(tried & (rep.status == OK) & ~rep.accepted),
+                failed=jnp.sum(tried & (rep.status != OK)),
+                nis=jnp.sum(jnp.where(rep.accepted, rep.nis, 0.0)),
+                dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
+                still=plan.still,
+            )
+        else:
+            zero = jnp.zeros((), jnp.int32)
+            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, plan.still)
+        state = clear_rows(state, plan.clear)
+        state = jax.lax.cond(state.clones.valid[plan.slot],
+                             lambda s: marginalize(s, plan.slot), lambda s: s, state)
+        state = augment(state, plan.slot, plan.frame, R_bc, p_bc)
+        state = record_observations(state, plan.slot, plan.xy, plan.seen)
+        return state, report
+
+    return Filter(init, jax.jit(propagate), jax.jit(on_frame))
+
+
+def plan_to_device(plan: FramePlan) -> FramePlan:
+    """Host arrays of a plan as device arrays."""
+    return FramePlan(*(jnp.asarray(np.asarray(x)) for x in plan))

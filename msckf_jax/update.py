@@ -1,0 +1,171 @@
+"""MSCKF measurement update, eq (32)-(36) and DESIGN.md section 2 step 7.
+
+For each feature: residuals ``r = z - z_hat`` and Jacobians ``H_x`` (2x6 per observing clone)
+and ``H_f``; projection on the left null space of ``H_f`` (``2M - 3`` rows); a chi-square gate
+at 95 %. The accepted features are fused in information form: with ``A = sum H0^T H0 / s^2``
+and ``b = sum H0^T r0 / s^2`` the update ``dx = (I + P A)^-1 P b``, ``P+ = (I + P A)^-1 P``
+(symmetrized) equals the Kalman update of the stacked projected rows (the QR-compressed one),
+needs no inverse of P (empty slots are zero), and never forms the stacked rows. Because each
+``H_x`` is block diagonal over clones, ``H0^T H0 = H_x^T H_x - (Q1^T H_x)^T (Q1^T H_x)`` with
+``Q1`` an orthonormal basis of ``range(H_f)``, costs O(N^2) per feature.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from msckf_jax.geometry import quat_from_rotvec, quat_mul, quat_normalize, quat_to_rot, skew
+from msckf_jax.state import BA, BG, CLONE_DIM, IMU_DIM, POS, VEL, FilterState
+from msckf_jax.triangulate import OK, triangulate
+
+Z95 = 1.6448536269514722  # standard normal 95 % quantile
+
+
+class FeatureBlocks(NamedTuple):
+    """One feature's linearized measurement, per window slot."""
+
+    r: jnp.ndarray  # (N, 2) residual z - z_hat (zero where unobserved)
+    H_c: jnp.ndarray  # (N, 2, 6) d z / d [phi_C, dp_C] of each clone
+    H_f: jnp.ndarray  # (N, 2, 3) d z / d p_f_n
+
+
+class UpdateReport(NamedTuple):
+    """What one update did, per candidate feature."""
+
+    status: jnp.ndarray  # (K,) triangulation status code
+    accepted: jnp.ndarray  # (K,) bool, passed triangulation and the gate
+    nis: jnp.ndarray  # (K,) normalized innovation squared of the projected residual
+    dof: jnp.ndarray  # (K,) 2M - 3
+
+
+def chi2_quantile_95(dof):
+    """95 % quantile of chi-square with ``dof`` degrees of freedom (Wilson-Hilferty)."""
+    k = jnp.maximum(dof, 1).astype(jnp.float64)
+    return k * (1.0 - 2.0 / (9.0 * k) + Z95 * jnp.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+def project(p_c):
+    """Normalized image coordinates of camera-frame points (..., 3)."""
+    z = p_c[..., 2:3]
+    z = jnp.where(jnp.abs(z) < 1e-9, 1e-9, z)
+    return p_c[..., :2] / z
+
+
+def projection_jacobian(p_c):
+    """dz/dp_c (..., 2, 3) = (1/Z) [[1, 0, -X/Z], [0, 1, -Y/Z]] (the seed lacks the 1/Z)."""
+    x, y, z = p_c[..., 0], p_c[..., 1], p_c[..., 2]
+    z = jnp.where(jnp.abs(z) < 1e-9, 1e-9, z)
+    zero = jnp.zeros_like(z)
+    return jnp.stack([
+        jnp.stack([1 / z, zero, -x / z**2], -1),
+        jnp.stack([zero, 1 / z, -y / z**2], -1),
+    ], -2)
+
+
+def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
+    """Residuals and Jacobians eq (32)-(36) for a point ``p_f_n`` in every slot."""
+    R_nc = quat_to_rot(q_nc)
+    d_n = p_f_n - p_nc
+    p_c = jnp.einsum("iba,ib->ia", R_nc, d_n)
+    J_pi = projection_jacobian(p_c)
+    R_cn = jnp.swapaxes(R_nc, -1, -2)
+    H_phi = J_pi @ R_cn @ skew(d_n)
+    H_dp = J_pi @ R_cn
+    m = obs.astype(xy.dtype)
+    r = (xy - project(p_c)) * m[:, None]
+    H_c = jnp.concatenate([H_phi, H_dp], -1) * m[:, None, None]
+    return FeatureBlocks(r, H_c, H_dp * m[:, None, None])
+
+
+def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
+    """Projected information (6N x 6N), vector (6N), NIS of one feature."""
+    N = blocks.r.shape[0]
+    H_f = blocks.H_f.reshape(2 * N, 3)
+    Q, _ = jnp.linalg.qr(H_f, mode="complete")
+    Q1, V = Q[:, :3], Q[:, 3:]
+    H_c, r = blocks.H_c, blocks.r.reshape(2 * N)
+    # M = Q1^T H_x (3 x 6N): clone i's block is Q1[2i:2i+2]^T H_c[i]
+    M = jnp.einsum("ika,ikb->aib", Q1.reshape(N, 2, 3), H_c).reshape(3, CLONE_DIM * N)
+    HtH = jax.scipy.linalg.block_diag(*[H_c[i].T @ H_c[i] for i in range(N)])
+    Htr = jnp.einsum("ika,ik->ia", H_c, blocks.r).reshape(CLONE_DIM * N)
+    info = HtH - M.T @ M
+    vec = Htr - M.T @ (Q1.T @ r)
+    # gate: r0 = V^T r, S0 = V^T (H P H^T) V + s^2 I
+    H_full = jnp.einsum("ikb,ij->ikjb", H_c, jnp.eye(N)).reshape(2 * N, CLONE_DIM * N)
+    H0 = V.T @ H_full
+    S0 = H0 @ P_cc @ H0.T + sigma2 * jnp.eye(2 * N - 3)
+    r0 = V.T @ r
+    nis = r0 @ jnp.linalg.solve(S0, r0)
+    return info, vec, nis
+
+
+def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
+    """EKF update with the features in table ``rows`` (K,) where ``row_valid``.
+
+    ``pixel_focal``: focal length (px) converting ``noise.pixel_noise`` to normalized units.
+    Returns the corrected state and an `UpdateReport`.
+    """
+    c, tab = state.clones, state.tracks
+    xy, obs = tab.xy[rows], tab.obs[rows] & row_valid[:, None]
+    tri = jax.vmap(lambda a, o: triangulate(a, o, c.frame, c.q_nc, c.p_nc, c.valid, fcfg))(xy, obs)
+    usable = (tri.status == OK) & row_valid
+    p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + c.q_nc[tri.anchor, 1:])
+    obs = obs & usable[:, None]
+    blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs)
+    sigma2 = (noise.pixel_noise / pixel_focal) ** 2
+    P_cc = state.P[IMU_DIM:, IMU_DIM:]
+    info, vec, nis = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
+    dof = 2 * jnp.sum(obs, axis=1) - 3
+    accepted = usable & (nis < chi2_quantile_95(dof))
+    weight = jnp.where(accepted, 1.0 / sigma2, 0.0)
+    A_cc = jnp.einsum("k,kij->ij", weight, info)
+    b_c = jnp.einsum("k,ki->i", weight, vec)
+    state = _information_update(state, A_cc, b_c)
+    return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof)
+
+
+def _information_update(state: FilterState, A_cc, b_c):
+    """Posterior of the clone-block information ``A_cc``, ``b_c`` and error feedback."""
+    P = state.P
+    n = P.shape[0]
+    P_xc = P[:, IMU_DIM:]
+    G = jnp.eye(n).at[:, IMU_DIM:].add(P_xc @ A_cc)
+    dx = jnp.linalg.solve(G, P_xc @ b_c)
+    P_new = jnp.linalg.solve(G, P)
+    P_new = 0.5 * (P_new + P_new.T)
+    return apply_correction(state._replace(P=P_new), dx)
+
+
+def apply_correction(state: FilterState, dx) -> FilterState:
+    """Feed the estimated error ``dx`` back into the nominal state (estimate minus error)."""
+    nav = state.nav
+    nav = nav._replace(
+        q_nb=quat_normalize(quat_mul(quat_from_rotvec(dx[0:3]), nav.q_nb)),
+        v_n=nav.v_n - dx[VEL],
+        p_n=nav.p_n - dx[POS],
+        bg_b=nav.bg_b + dx[BG],
+        ba_b=nav.ba_b + dx[BA],
+    )
+    c = state.clones
+    d = dx[IMU_DIM:].reshape(-1, CLONE_DIM) * c.valid[:, None]
+    clones = c._replace(
+        q_nc=quat_normalize(quat_mul(quat_from_rotvec(d[:, 0:3]), c.q_nc)),
+        p_nc=c.p_nc - d[:, 3:6],
+    )
+    return state._replace(nav=nav, clones=clones)
+
+
+def zero_velocity_update(state: FilterState, noise) -> FilterState:
+    """Pseudo-measurement ``v_n = 0`` (std ``noise.zupt_sigma_velocity``), Joseph form.
+
+    ``r = 0 - v_est = -dv + n`` since ``v_true = v_est - dv``, so ``H = -I`` on the velocity.
+    """
+    P = state.P
+    H = jnp.zeros((3, P.shape[0])).at[:, VEL].set(-jnp.eye(3))
+    r = -state.nav.v_n
+    R = noise.zupt_sigma_velocity**2 * jnp.eye(3)
+    K = jnp.linalg.solve(H @ P @ H.T + R, H @ P).T
+    I_KH = jnp.eye(P.shape[0]) - K @ H
+    P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
+    return apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)
