@@ -3,7 +3,7 @@
 import argparse
 import sys
 
-from msckf_jax import __version__, replay_cli
+from msckf_jax import __version__, bench, replay_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -14,6 +14,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"msckf-jax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     replay_cli.add_parsers(sub)
+    bench.add_parser(sub)
     return parser
 
 

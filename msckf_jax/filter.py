@@ -1,5 +1,6 @@
 """The filter as pure functions: ``init``, ``propagate``, ``on_frame`` (optax-style factory)."""
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -37,13 +38,19 @@ class Filter(NamedTuple):
 
 
 def make_filter(config: Config) -> Filter:
-    """The jit-compiled filter for the static settings of ``config`` (noise stays an argument)."""
-    fcfg = config.filter
-    R_bc = jnp.asarray(config.camera.R_bc)
-    p_bc = jnp.asarray(config.camera.p_bc)
-    fu, fv = config.camera.intrinsics[:2]
+    """The jit-compiled filter for the static settings of ``config`` (noise stays an argument).
+
+    Cached: configurations that differ only in their noise share one set of compiled functions.
+    """
+    return _make_filter(config.camera, config.imu.gravity, config.filter)
+
+
+@functools.lru_cache(maxsize=8)
+def _make_filter(camera, gravity: float, fcfg) -> Filter:
+    R_bc = jnp.asarray(camera.R_bc)
+    p_bc = jnp.asarray(camera.p_bc)
+    fu, fv = camera.intrinsics[:2]
     focal = 0.5 * (fu + fv)
-    gravity = config.imu.gravity
 
     def init(nav: NavState, noise) -> FilterState:
         return initial_state(nav, noise, fcfg.max_clones, fcfg.max_features)

@@ -91,10 +91,10 @@ def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
     Htr = jnp.einsum("ika,ik->ia", H_c, blocks.r).reshape(CLONE_DIM * N)
     info = HtH - M.T @ M
     vec = Htr - M.T @ (Q1.T @ r)
-    # gate: r0 = V^T r, S0 = V^T (H P H^T) V + s^2 I
-    H_full = jnp.einsum("ikb,ij->ikjb", H_c, jnp.eye(N)).reshape(2 * N, CLONE_DIM * N)
-    H0 = V.T @ H_full
-    S0 = H0 @ P_cc @ H0.T + sigma2 * jnp.eye(2 * N - 3)
+    # gate: r0 = V^T r, S0 = V^T (H_x P H_x^T) V + s^2 I, H_x P H_x^T from the 2x6 blocks
+    P_blocks = P_cc.reshape(N, CLONE_DIM, N, CLONE_DIM)
+    HPH = jnp.einsum("iab,ibjc,jdc->iajd", H_c, P_blocks, H_c).reshape(2 * N, 2 * N)
+    S0 = V.T @ HPH @ V + sigma2 * jnp.eye(2 * N - 3)
     r0 = V.T @ r
     nis = r0 @ jnp.linalg.solve(S0, r0)
     return info, vec, nis
