@@ -4,6 +4,8 @@ import argparse
 import sys
 
 from msckf_jax import __version__, bench, replay_cli
+from msckf_jax.frontend import track_cli
+from msckf_jax.sim import cli as sim_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -15,6 +17,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     replay_cli.add_parsers(sub)
     bench.add_parser(sub)
+    track_cli.add_parser(sub)
+    sim_cli.add_parser(sub)
     return parser
 
 

@@ -25,7 +25,7 @@ class RunResult(NamedTuple):
     p_n: np.ndarray  # (Nf, 3) m
     q_nb: np.ndarray  # (Nf, 4)
     v_n: np.ndarray  # (Nf, 3)
-    sigma: np.ndarray  # (Nf, 15) std of the IMU error state
+    P_imu: np.ndarray  # (Nf, 15, 15) covariance of the IMU error state
     reports: FrameReport  # stacked per frame
     dropped: int  # due features not used (too short or over capacity)
     wall_s: float  # s, wall time of the loop
@@ -78,7 +78,7 @@ def run_tracks(tracks: TrackSequence, config: Config, nav0: NavState, noise=None
         out_p.append(nav.p_n)
         out_q.append(nav.q_nb)
         out_v.append(nav.v_n)
-        out_s.append(np.sqrt(np.maximum(np.diag(np.asarray(state.P))[:15], 0.0)))
+        out_s.append(np.asarray(state.P[:15, :15]))
         reports.append(jax.device_get(report))
         if progress is not None:
             progress()

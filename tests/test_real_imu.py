@@ -81,7 +81,7 @@ def test_static_initialization_roll_pitch(v101_tracks, v101_groundtruth, config)
     print(f"\n[static init {config.static_init.duration_s} s] roll/pitch error {err.round(3)} deg; "
           f"with the true accel bias removed {err_bias_free.round(3)} deg; gyro drift "
           f"{np.asarray(nav.bg_b).round(4)} rad/s (ground truth {gt.bg_b[i].round(4)})")
-    assert np.all(np.abs(err) < 0.6)
+    assert np.all(np.abs(err) < 0.5)
     assert np.all(np.abs(err_bias_free) < 0.3)
     assert np.allclose(nav.bg_b, gt.bg_b[i], atol=2e-3)
     assert np.allclose(nav.v_n, 0.0) and np.allclose(nav.p_n, 0.0)

@@ -24,7 +24,7 @@ def test_ate_on_real_tracks(v101_run, v101_groundtruth):
           f"features used {v101_run.reports.used.sum()}, "
           f"NIS/dof {v101_run.reports.nis.sum() / v101_run.reports.dof.sum():.3f}")
     assert len(v101_run.t) == 601
-    assert np.all(np.isfinite(v101_run.p_n)) and np.all(np.isfinite(v101_run.sigma))
+    assert np.all(np.isfinite(v101_run.p_n)) and np.all(np.isfinite(v101_run.P_imu))
     assert ate <= 0.050  # OpenVINS (MSCKF features, FEJ, with ZUPT) on the same tracks: 0.050 m
     assert v101_run.reports.used.sum() > 300
 

@@ -1,0 +1,1 @@
+"""The visual frontend: camera models, the KLT tracker, laser motion compensation."""

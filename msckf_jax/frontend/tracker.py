@@ -1,0 +1,254 @@
+"""The KLT feature tracker (seed section 2, DESIGN.md section 3), host-side numpy and OpenCV.
+
+One frame: S1 image preparation (optional CLAHE) for the pyramidal KLT, which builds its image
+pyramids inside ``cv2.calcOpticalFlowPyrLK`` (OpenCV's Python binding does not accept the
+pyramids of ``cv2.buildOpticalFlowPyramid``); S3.3 predicted pixels from the
+gyro rotation ``R_cp`` (and translation, with depths); S3.4 pyramidal KLT from the predictions
+with a forward-backward check; S3.5 two-point RANSAC with ``R_cp``; S5 pruning of crowded grid
+cells (oldest, then strongest, tracks kept); S2/S4 FAST on a grid, away from existing tracks.
+`track_frame` is a pure function of the previous `TrackerState`; ids are stable integers.
+"""
+
+import contextlib
+import dataclasses
+import time
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from msckf_jax.frontend import features
+from msckf_jax.frontend.camera import Camera, undistort_points
+from msckf_jax.frontend.prediction import predict_pixels
+from msckf_jax.frontend.ransac import two_point_ransac
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackerConfig:
+    """Frontend settings; pixels refer to the full-resolution image."""
+
+    max_features: int = 200  # tracks kept per frame (F_max of the backend hand-off)
+    grid_cols: int = 8  # grid for detection and pruning, cells across the width
+    grid_rows: int = 5  # cells down the height
+    max_per_cell: int = 8  # tracks per grid cell
+    fast_threshold: int = 10  # FAST intensity threshold (grey levels)
+    min_distance_px: int = 10  # new features at least this far from existing ones
+    merge_distance_px: float = 3.0  # of two tracks this close, the younger (weaker) is dropped
+    border_px: int = 10  # no new features this close to the image border
+    pyramid_levels: int = 3  # KLT pyramid levels above the full image
+    window_px: int = 21  # KLT window side
+    klt_iterations: int = 30  # KLT iterations per level
+    klt_epsilon_px: float = 0.01  # KLT convergence threshold
+    fb_threshold_px: float = 0.5  # forward-backward disagreement allowed
+    fb_pyramid_levels: int = 0  # pyramid levels of the backward KLT (it starts at the answer)
+    ransac_threshold_px: float = 2.0  # epipolar distance of an inlier (over the mean focal)
+    ransac_iterations: int = 64  # two-point hypotheses per frame
+    use_clahe: bool = False  # contrast-limited histogram equalization before the pyramid
+    clahe_clip: float = 2.0  # CLAHE clip limit
+    clahe_tiles: int = 8  # CLAHE tiles across each dimension
+
+
+class TrackerState(NamedTuple):
+    """Tracks of the last frame, and its prepared image."""
+
+    image: np.ndarray  # (H, W) uint8, the last image after preparation (S1)
+    ids: np.ndarray  # (N,) int64, stable feature ids
+    uv: np.ndarray  # (N, 2) float32 px
+    xy_n: np.ndarray  # (N, 2) float64 undistorted normalized coordinates
+    ages: np.ndarray  # (N,) int64, frames each feature has been seen (1 when new)
+    response: np.ndarray  # (N,) float32, FAST response at detection
+    next_id: int  # id of the next new feature
+
+
+class FrameTracks(NamedTuple):
+    """The tracker's output for one frame."""
+
+    ids: np.ndarray  # (N,) int64
+    uv: np.ndarray  # (N, 2) px, distorted image
+    xy_n: np.ndarray  # (N, 2) undistorted normalized coordinates
+    ages: np.ndarray  # (N,) int64
+
+
+class FixedSlots(NamedTuple):
+    """One frame's tracks in ``capacity`` fixed rows for the backend (DESIGN.md section 5)."""
+
+    ids: np.ndarray  # (F,) int64, -1 in empty rows
+    xy_n: np.ndarray  # (F, 2) undistorted normalized coordinates, 0 in empty rows
+    valid: np.ndarray  # (F,) bool
+    overflow: bool  # more tracks than rows (the youngest were dropped)
+
+
+@contextlib.contextmanager
+def _stage(timings: dict | None, name: str):
+    """Add the wall time (s) of the block to ``timings[name]`` when ``timings`` is a dict."""
+    start = time.perf_counter()
+    yield
+    if timings is not None:
+        timings[name] = timings.get(name, 0.0) + time.perf_counter() - start
+
+
+def _prepare(config: TrackerConfig, image: np.ndarray) -> np.ndarray:
+    """S1: the image the pyramids are built from (CLAHE-equalized when configured)."""
+    if not config.use_clahe:
+        return image
+    tiles = (config.clahe_tiles, config.clahe_tiles)
+    return cv2.createCLAHE(config.clahe_clip, tiles).apply(image)
+
+
+def klt_forward_backward(config: TrackerConfig, image_from, image_to, uv_from, uv_guess):
+    """S3.4: pyramidal LK of ``uv_from`` (N, 2) px from ``image_from`` into ``image_to``,
+    starting at ``uv_guess``, then back from the result, starting at ``uv_from`` (so the
+    backward pass needs few pyramid levels); returns (N, 2) float32 px and ok (N,): both
+    directions converged and the round trip lands within ``fb_threshold_px``."""
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, config.klt_iterations,
+                config.klt_epsilon_px)
+    window = (config.window_px, config.window_px)
+
+    def lk(image_a, image_b, uv_a, uv_b_guess, levels):
+        uv_b, status, _ = cv2.calcOpticalFlowPyrLK(
+            image_a, image_b, uv_a.reshape(-1, 1, 2), uv_b_guess.reshape(-1, 1, 2).copy(),
+            winSize=window, maxLevel=levels, criteria=criteria,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        return uv_b.reshape(-1, 2), status.reshape(-1).astype(bool)
+
+    uv_from = np.ascontiguousarray(uv_from, dtype=np.float32)
+    if len(uv_from) == 0:
+        return uv_from, np.zeros(0, dtype=bool)
+    uv_guess = np.asarray(uv_guess, dtype=np.float32)
+    uv_to, ok = lk(image_from, image_to, uv_from, uv_guess, config.pyramid_levels)
+    uv_back, ok_back = lk(image_to, image_from, uv_to, uv_from, config.fb_pyramid_levels)
+    fb_error = np.linalg.norm(uv_back - uv_from, axis=1)
+    return uv_to, ok & ok_back & (fb_error < config.fb_threshold_px)
+
+
+def _inside(uv: np.ndarray, resolution: tuple[int, int]) -> np.ndarray:
+    w, h = resolution
+    return (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
+
+
+def _select(state: TrackerState, keep: np.ndarray, **replace) -> TrackerState:
+    """State with the per-track arrays restricted to ``keep``."""
+    fields = {name: getattr(state, name)[keep] for name in ("ids", "uv", "xy_n", "ages",
+                                                            "response")}
+    return state._replace(**{**fields, **replace})
+
+
+def _grid(config: TrackerConfig, cam: Camera):
+    w, h = cam.resolution
+    return (w / config.grid_cols, h / config.grid_rows), config.grid_cols
+
+
+def _track(config, cam, state, image, R_cp, p_cp, depth_p, timings) -> TrackerState:
+    """S3.3-S3.5: tracks of ``state`` moved into the new image, outliers removed."""
+    with _stage(timings, "track"):
+        uv_guess = predict_pixels(cam, state.uv, state.xy_n, R_cp, p_cp, depth_p)
+        uv_new, ok = klt_forward_backward(config, state.image, image, state.uv, uv_guess)
+        ok &= _inside(uv_new, cam.resolution)
+        xy_new = undistort_points(cam, uv_new[ok])
+        prev_xy = state.xy_n[ok]
+        state = _select(state, ok, uv=uv_new[ok], xy_n=xy_new)
+    with _stage(timings, "ransac"):
+        focal = float(np.mean(np.asarray(cam.intrinsics)[:2]))
+        inliers = two_point_ransac(prev_xy, state.xy_n, R_cp, config.ransac_threshold_px / focal,
+                                   config.ransac_iterations)
+    return _select(state, inliers, ages=state.ages[inliers] + 1)
+
+
+def _prune(config: TrackerConfig, cam: Camera, state: TrackerState) -> TrackerState:
+    """S5: drop tracks within ``merge_distance_px`` of a better one, keep at most
+    ``max_per_cell`` per grid cell and ``max_features`` overall; older, then stronger, is better."""
+    shadowed = features.shadowed(state.uv, config.merge_distance_px, state.ages, state.response)
+    state = _select(state, ~shadowed)
+    cell_px, cols = _grid(config, cam)
+    cells = features.cell_index(state.uv, cell_px, cols)
+    keep = features.keep_best_per_cell(cells, config.max_per_cell, state.ages, state.response)
+    state = _select(state, keep)
+    everywhere = np.zeros(len(state.ids), dtype=np.int64)
+    return _select(state, features.keep_best_per_cell(everywhere, config.max_features,
+                                                      state.ages, state.response))
+
+
+def _detect(config: TrackerConfig, cam: Camera, state: TrackerState, image) -> TrackerState:
+    """S2/S4: FAST corners away from existing tracks, filling each cell up to its limit."""
+    room = config.max_features - len(state.ids)
+    if room <= 0:
+        return state
+    cell_px, cols = _grid(config, cam)
+    n_cells = cols * config.grid_rows
+    taken = np.bincount(features.cell_index(state.uv, cell_px, cols), minlength=n_cells)
+    free = np.maximum(config.max_per_cell - taken, 0)
+    d = config.min_distance_px
+    mask = features.free_mask(image.shape, state.uv, d, config.border_px,
+                              lambda uv: free[features.cell_index(uv, cell_px, cols)] == 0)
+    uv, response = features.fast_keypoints(image, config.fast_threshold, mask)
+    fine = features.cell_index(uv, (d, d), -(-cam.resolution[0] // d))
+    keep = features.keep_best_per_cell(fine, 1, response)
+    uv, response = uv[keep], response[keep]
+    keep = features.keep_best_per_cell(features.cell_index(uv, cell_px, cols), free, response)
+    uv, response = uv[keep], response[keep]
+    keep = ~features.shadowed(uv, config.min_distance_px, response)
+    uv, response = uv[keep], response[keep]
+    keep = features.keep_best_per_cell(np.zeros(len(uv), dtype=np.int64), room, response)
+    uv, response = uv[keep], response[keep]
+    n_new = len(uv)
+    return state._replace(
+        ids=np.concatenate([state.ids, state.next_id + np.arange(n_new)]),
+        uv=np.concatenate([state.uv, uv]),
+        xy_n=np.concatenate([state.xy_n, undistort_points(cam, uv)]),
+        ages=np.concatenate([state.ages, np.ones(n_new, dtype=np.int64)]),
+        response=np.concatenate([state.response, response]),
+        next_id=state.next_id + n_new,
+    )
+
+
+def _output(state: TrackerState) -> FrameTracks:
+    return FrameTracks(state.ids, state.uv.astype(np.float64), state.xy_n, state.ages)
+
+
+def initial_state(config: TrackerConfig, cam: Camera, image: np.ndarray,
+                  timings: dict | None = None) -> tuple[TrackerState, FrameTracks]:
+    """Tracker state and output for the first image (uint8 grey): detection only."""
+    with _stage(timings, "pyramid"):
+        image = _prepare(config, image)
+    empty = TrackerState(image, np.zeros(0, dtype=np.int64), np.zeros((0, 2), np.float32),
+                         np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), 0)
+    with _stage(timings, "detect"):
+        state = _detect(config, cam, empty, image)
+    return state, _output(state)
+
+
+def track_frame(
+    config: TrackerConfig,
+    cam: Camera,
+    state: TrackerState,
+    image: np.ndarray,
+    R_cp: np.ndarray | None = None,
+    p_cp: np.ndarray | None = None,
+    depth_p: np.ndarray | None = None,
+    timings: dict | None = None,
+) -> tuple[TrackerState, FrameTracks]:
+    """Track the previous frame's features into ``image`` (uint8 grey) and detect new ones.
+
+    ``R_cp`` (3, 3): previous to current camera rotation, for the prediction and the RANSAC
+    (identity when None, which suits a camera that barely rotates); ``p_cp`` (3,) m:
+    previous camera origin in the current camera frame, used with ``depth_p`` (N,) m, the depth
+    of each of ``state.ids`` in the previous camera (NaN where unknown). ``timings`` (a dict)
+    accumulates seconds per stage: pyramid, track, ransac, detect.
+    """
+    R_cp = np.eye(3) if R_cp is None else np.asarray(R_cp, dtype=np.float64)
+    with _stage(timings, "pyramid"):
+        image = _prepare(config, image)
+    state = _track(config, cam, state, image, R_cp, p_cp, depth_p, timings)
+    with _stage(timings, "detect"):
+        state = _detect(config, cam, _prune(config, cam, state._replace(image=image)), image)
+    return state, _output(state)
+
+
+def fixed_slots(tracks: FrameTracks, capacity: int) -> FixedSlots:
+    """``tracks`` in ``capacity`` rows, oldest first; rows past the tracks are invalid."""
+    order = np.argsort(-tracks.ages, kind="stable")[:capacity]
+    n = len(order)
+    ids = np.full(capacity, -1, dtype=np.int64)
+    xy_n = np.zeros((capacity, 2))
+    ids[:n], xy_n[:n] = tracks.ids[order], tracks.xy_n[order]
+    return FixedSlots(ids, xy_n, np.arange(capacity) < n, len(tracks.ids) > capacity)
