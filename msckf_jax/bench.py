@@ -9,22 +9,24 @@ import numpy as np
 from msckf_jax import ins
 from msckf_jax.config import default_config_path, load_config
 from msckf_jax.datasets import shipped
-from msckf_jax.datasets.groundtruth import load_groundtruth
+from msckf_jax.datasets.groundtruth import load_groundtruth, nav_state_at
 from msckf_jax.datasets.tracks import load_tracks
 from msckf_jax.filter import make_filter
+from msckf_jax.geometry import quat_to_rot
 from msckf_jax.pipeline import run_tracks
-from msckf_jax.replay_cli import DEMO_GT, DEMO_TRACKS, _gt_start
+from msckf_jax.replay_cli import DEMO_GT, DEMO_TRACKS
 from msckf_jax.state import nav_state
 from msckf_jax.track_table import FramePlan
 
 
-def _median_ms(fn, repeats):
+def _timed(fn, repeats):
+    """Seconds of the first call (compilation included) and median ms of the next ``repeats``."""
     times = []
-    for _ in range(repeats):
+    for _ in range(repeats + 1):
         t = time.perf_counter()
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(times))
+    return times[0], 1e3 * float(np.median(times[1:]))
 
 
 def bench_propagation(config, repeats=200) -> dict:
@@ -38,10 +40,7 @@ def bench_propagation(config, repeats=200) -> dict:
     dt[:10] = 0.005
     chunk = ins.ImuChunk(jnp.asarray(dt), jnp.asarray(rng.normal(size=(K, 3))),
                          jnp.asarray(rng.normal(size=(K, 3)) + [0, 0, 9.81]))
-    t = time.perf_counter()
-    jax.block_until_ready(filt.propagate(state, chunk, config.noise))
-    compile_s = time.perf_counter() - t
-    ms = _median_ms(lambda: filt.propagate(state, chunk, config.noise), repeats)
+    compile_s, ms = _timed(lambda: filt.propagate(state, chunk, config.noise), repeats)
     return {"propagate_ms": ms, "propagate_compile_s": compile_s}
 
 
@@ -57,17 +56,13 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
         state = filt.on_frame(state, _plan(k % N, k, F, 0), config.noise)[0]
     pts = rng.uniform([-2, -2, 3], [2, 2, 8], size=(F, 3))
     c = jax.device_get(state.clones)
-    from msckf_jax.geometry import quat_to_rot
     R = np.asarray(quat_to_rot(jnp.asarray(c.q_nc)))
     p_c = np.einsum("iba,fib->fia", R, pts[:, None, :] - c.p_nc[None])
     xy = p_c[..., :2] / p_c[..., 2:3] + rng.normal(size=(F, N, 2)) * 1e-3
     state = state._replace(tracks=state.tracks._replace(
         xy=jnp.asarray(xy), obs=jnp.ones((F, N), bool)))
     plan = _plan(0, N, F, n_features)
-    t = time.perf_counter()
-    jax.block_until_ready(filt.on_frame(state, plan, config.noise))
-    compile_s = time.perf_counter() - t
-    ms = _median_ms(lambda: filt.on_frame(state, plan, config.noise), repeats)
+    compile_s, ms = _timed(lambda: filt.on_frame(state, plan, config.noise), repeats)
     return {"on_frame_ms": ms, "on_frame_compile_s": compile_s, "features": n_features}
 
 
@@ -84,7 +79,7 @@ def bench_replay(config) -> dict:
     """The shipped 30 s real V1_01 tracks: first run (with compilation) and a second run."""
     tracks = load_tracks(shipped(*DEMO_TRACKS))
     gt = load_groundtruth(shipped(*DEMO_GT))
-    nav0 = _gt_start(gt, float(tracks.frame_t[0]), "gt")
+    nav0 = nav_state_at(gt, float(tracks.frame_t[0]))
     first = run_tracks(tracks, config, nav0)
     second = run_tracks(tracks, config, nav0)
     duration = float(tracks.frame_t[-1] - tracks.frame_t[0])

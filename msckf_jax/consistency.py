@@ -6,10 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from msckf_jax.config import Config
-from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3_log
 from msckf_jax.pipeline import run_tracks
-from msckf_jax.sim.sequence import Simulation
+from msckf_jax.sim.sequence import Simulation, track_sequence
 from msckf_jax.state import ATT, POS, initial_covariance, nav_state
 
 
@@ -19,13 +18,6 @@ class Nees(NamedTuple):
     t: np.ndarray  # (Nf,) s
     position: np.ndarray  # (Nf,)
     orientation: np.ndarray  # (Nf,)
-
-
-def tracks_of(sim: Simulation) -> TrackSequence:
-    """The simulated run as the backend's input."""
-    tr = sim.tracks
-    return TrackSequence(sim.imu.t, sim.imu.gyro_b, sim.imu.accel_b, tr.t, tr.obs_frame,
-                         tr.obs_id, tr.obs_xy, {})
 
 
 def perturbed_start(sim: Simulation, noise, rng):
@@ -40,7 +32,7 @@ def perturbed_start(sim: Simulation, noise, rng):
 
 def run_nees(sim: Simulation, config: Config, rng) -> Nees:
     """Run the filter on ``sim`` from a perturbed start; NEES against the simulator's truth."""
-    result = run_tracks(tracks_of(sim), config, perturbed_start(sim, config.noise, rng))
+    result = run_tracks(track_sequence(sim), config, perturbed_start(sim, config.noise, rng))
     truth = sim.truth
     k = np.searchsorted(truth.t, result.t)
     dp = result.p_n - truth.p_n[k]

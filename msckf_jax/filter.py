@@ -5,7 +5,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from msckf_jax import ins
 from msckf_jax.augment import augment
@@ -85,7 +84,3 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
 
     return Filter(init, jax.jit(propagate), jax.jit(on_frame))
 
-
-def plan_to_device(plan: FramePlan) -> FramePlan:
-    """Host arrays of a plan as device arrays."""
-    return FramePlan(*(jnp.asarray(np.asarray(x)) for x in plan))

@@ -149,8 +149,6 @@ def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float) -> Fil
     return state._replace(nav=nav, P=P)
 
 
-propagate_jit = jax.jit(propagate, static_argnames=("gravity",))
-
 
 def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int) -> list[ImuChunk]:
     """Host side: the intervals from ``t0`` to ``t1`` (s) cut at the IMU sample times.

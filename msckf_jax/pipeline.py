@@ -9,7 +9,7 @@ import numpy as np
 from msckf_jax import ins
 from msckf_jax.config import Config
 from msckf_jax.datasets.tracks import TrackSequence
-from msckf_jax.filter import FrameReport, make_filter, plan_to_device
+from msckf_jax.filter import FrameReport, make_filter
 from msckf_jax.state import NavState
 from msckf_jax.track_table import TrackPlanner
 
@@ -29,7 +29,6 @@ class RunResult(NamedTuple):
     reports: FrameReport  # stacked per frame
     dropped: int  # due features not used (too short or over capacity)
     wall_s: float  # s, wall time of the loop
-    compiled: int  # compiled variants of propagate and on_frame after the run
 
 
 def frames_by_index(tracks: TrackSequence):
@@ -70,20 +69,19 @@ def run_tracks(tracks: TrackSequence, config: Config, nav0: NavState, noise=None
         t_now = t_frame
         plan, stats = planner.plan(*frames[k])
         dropped += stats.dropped
-        state, report = filt.on_frame(state, plan_to_device(plan), noise)
-        nav = jax.device_get(state.nav)
+        state, report = filt.on_frame(state, plan, noise)
+        nav, P_imu, report = jax.device_get((state.nav, state.P[:15, :15], report))
         if not (np.all(np.isfinite(nav.p_n)) and np.all(np.isfinite(nav.q_nb))):
             raise FilterDivergence(f"non-finite state at frame {k} (t = {t_frame:.3f} s)")
         out_t.append(t_frame)
         out_p.append(nav.p_n)
         out_q.append(nav.q_nb)
         out_v.append(nav.v_n)
-        out_s.append(np.asarray(state.P[:15, :15]))
-        reports.append(jax.device_get(report))
+        out_s.append(P_imu)
+        reports.append(report)
         if progress is not None:
             progress()
     wall = time.perf_counter() - start
     stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
     return RunResult(np.asarray(out_t), np.asarray(out_p), np.asarray(out_q), np.asarray(out_v),
-                     np.asarray(out_s), stacked, dropped, wall,
-                     filt.propagate._cache_size() + filt.on_frame._cache_size())
+                     np.asarray(out_s), stacked, dropped, wall)

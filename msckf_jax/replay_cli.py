@@ -9,24 +9,14 @@ from tqdm import tqdm
 
 from msckf_jax.config import ConfigError, default_config_path, load_config
 from msckf_jax.datasets import shipped
-from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth
+from msckf_jax.datasets.groundtruth import load_groundtruth, nav_state_at
 from msckf_jax.datasets.tracks import InputError, load_tracks
 from msckf_jax.evaluation import ate_rmse, write_tum
 from msckf_jax.initialization import NotStillError, static_initialize
 from msckf_jax.pipeline import FilterDivergence, run_tracks
-from msckf_jax.state import nav_state
 
 DEMO_TRACKS = ("eqvio_v1_01_30s", "eqvio_processed_30s.csv.gz")
 DEMO_GT = ("eqvio_v1_01_30s", "groundtruth_V1_01_easy.csv.gz")
-
-
-def _gt_start(gt: GroundTruth, t: float, path):
-    i = int(np.argmin(np.abs(gt.t - t)))
-    if abs(gt.t[i] - t) > 0.05:
-        raise InputError(f"{path}: no ground truth within 50 ms of the first frame (t = {t:.3f})")
-    if not np.all(np.isfinite(gt.v_n[i])):
-        raise InputError(f"{path}: --init gt needs velocity and biases (EuRoC csv), not TUM")
-    return nav_state(gt.t[i], gt.q_nb[i], gt.v_n[i], gt.p_n[i], gt.bg_b[i], gt.ba_b[i])
 
 
 def replay(tracks_path, config_path=None, gt_path=None, init="gt", out_dir="out",
@@ -38,7 +28,7 @@ def replay(tracks_path, config_path=None, gt_path=None, init="gt", out_dir="out"
     if init == "gt":
         if gt is None:
             raise InputError("--init gt needs --gt")
-        nav0 = _gt_start(gt, float(tracks.frame_t[0]), gt_path)
+        nav0 = nav_state_at(gt, float(tracks.frame_t[0]), gt_path)
     else:
         nav0 = static_initialize(tracks.imu_t, tracks.gyro_b, tracks.accel_b,
                                  float(tracks.frame_t[0]) + config.static_init.duration_s,

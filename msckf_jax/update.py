@@ -87,7 +87,8 @@ def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
     H_c, r = blocks.H_c, blocks.r.reshape(2 * N)
     # M = Q1^T H_x (3 x 6N): clone i's block is Q1[2i:2i+2]^T H_c[i]
     M = jnp.einsum("ika,ikb->aib", Q1.reshape(N, 2, 3), H_c).reshape(3, CLONE_DIM * N)
-    HtH = jax.scipy.linalg.block_diag(*[H_c[i].T @ H_c[i] for i in range(N)])
+    eye = jnp.eye(N)
+    HtH = jnp.einsum("ika,ikb,ij->iajb", H_c, H_c, eye).reshape(CLONE_DIM * N, CLONE_DIM * N)
     Htr = jnp.einsum("ika,ik->ia", H_c, blocks.r).reshape(CLONE_DIM * N)
     info = HtH - M.T @ M
     vec = Htr - M.T @ (Q1.T @ r)
@@ -110,7 +111,9 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     xy, obs = tab.xy[rows], tab.obs[rows] & row_valid[:, None]
     tri = jax.vmap(lambda a, o: triangulate(a, o, c.frame, c.q_nc, c.p_nc, c.valid, fcfg))(xy, obs)
     usable = (tri.status == OK) & row_valid
-    p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + c.q_nc[tri.anchor, 1:])
+    # unusable features get a finite stand-in point (1 m along the anchor's optical axis)
+    axis_n = quat_to_rot(c.q_nc[tri.anchor])[:, :, 2]
+    p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + axis_n)
     obs = obs & usable[:, None]
     blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs)
     sigma2 = (noise.pixel_noise / pixel_focal) ** 2

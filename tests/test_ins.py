@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from msckf_jax import ins
+from msckf_jax.filter import make_filter
 from msckf_jax.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3_log
 from msckf_jax.state import BG, NavState, initial_state, nav_state
 
@@ -119,7 +120,7 @@ def test_covariance_stays_spd_over_1e5_steps(config):
     chunk = ins.ImuChunk(jnp.full(n, 0.005), jnp.asarray(gyro), jnp.asarray(accel))
     state = initial_state(_random_nav(rng), config.noise, config.filter.max_clones,
                           config.filter.max_features)
-    out = ins.propagate_jit(state, chunk, config.noise, gravity=GRAVITY)
+    out = make_filter(config).propagate(state, chunk, config.noise)
     P = np.asarray(out.P[:15, :15])
     assert np.all(np.isfinite(P))
     assert np.abs(P - P.T).max() <= 1e-12 * np.abs(P).max()
@@ -130,7 +131,7 @@ def test_padding_intervals_are_identity(config):
     state = initial_state(_random_nav(RNG), config.noise, config.filter.max_clones,
                           config.filter.max_features)
     chunk = ins.ImuChunk(jnp.zeros(8), jnp.ones((8, 3)), jnp.ones((8, 3)))
-    out = ins.propagate_jit(state, chunk, config.noise, gravity=GRAVITY)
+    out = make_filter(config).propagate(state, chunk, config.noise)
     for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(state)):
         assert np.array_equal(a, b)
 

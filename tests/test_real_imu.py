@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from msckf_jax import ins
+from msckf_jax.filter import make_filter
 from msckf_jax.geometry import quat_to_rot, so3_log
 from msckf_jax.initialization import NotStillError, static_initialize
-from msckf_jax.state import ATT, POS, initial_state, nav_state
+from msckf_jax.state import ATT, POS, nav_state
 
 # Uncertainty of a ground-truth start (Vicon pose, its velocity and the dataset's bias estimate).
 GT_START_SIGMAS = dict(init_sigma_attitude=0.005, init_sigma_velocity=0.02,
@@ -22,10 +23,11 @@ GT_START_SIGMAS = dict(init_sigma_attitude=0.005, init_sigma_velocity=0.02,
 def dead_reckon(tracks, gt, i0, i1, config):
     noise = config.noise._replace(**GT_START_SIGMAS)
     nav = nav_state(gt.t[i0], gt.q_nb[i0], gt.v_n[i0], gt.p_n[i0], gt.bg_b[i0], gt.ba_b[i0])
-    state = initial_state(nav, noise, config.filter.max_clones, config.filter.max_features)
+    filt = make_filter(config)
+    state = filt.init(nav, noise)
     for chunk in ins.imu_chunks(tracks.imu_t, tracks.gyro_b, tracks.accel_b, gt.t[i0], gt.t[i1],
                                 config.filter.max_imu_per_frame):
-        state = ins.propagate_jit(state, chunk, noise, gravity=config.imu.gravity)
+        state = filt.propagate(state, chunk, noise)
     return state
 
 

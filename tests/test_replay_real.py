@@ -7,14 +7,16 @@ import pytest
 
 from msckf_jax import cli
 from msckf_jax.datasets import shipped
+from msckf_jax.datasets.groundtruth import nav_state_at
 from msckf_jax.evaluation import ate_rmse
+from msckf_jax.filter import make_filter
 from msckf_jax.pipeline import run_tracks
-from msckf_jax.replay_cli import DEMO_GT, DEMO_TRACKS, _gt_start
+from msckf_jax.replay_cli import DEMO_GT, DEMO_TRACKS
 
 
 @pytest.fixture(scope="module")
 def v101_run(v101_tracks, v101_groundtruth, config):
-    nav0 = _gt_start(v101_groundtruth, float(v101_tracks.frame_t[0]), "gt")
+    nav0 = nav_state_at(v101_groundtruth, float(v101_tracks.frame_t[0]))
     return run_tracks(v101_tracks, config, nav0)
 
 
@@ -37,9 +39,13 @@ def test_still_start_is_held(v101_run, v101_groundtruth):
     assert drift < 0.05
 
 
-def test_bounded_compiled_variants(v101_run):
-    """One propagate and at most three on_frame variants (update buckets 0, 8, K)."""
-    assert v101_run.compiled <= 4
+def test_bounded_compiled_variants(v101_run, v101_tracks, v101_groundtruth, config):
+    """At most three on_frame variants (update buckets 0, 8, K); a second run compiles nothing."""
+    filt = make_filter(config)
+    sizes = (filt.propagate._cache_size(), filt.on_frame._cache_size())
+    assert sizes[1] <= 3
+    run_tracks(v101_tracks, config, nav_state_at(v101_groundtruth, float(v101_tracks.frame_t[0])))
+    assert (filt.propagate._cache_size(), filt.on_frame._cache_size()) == sizes
 
 
 def test_replay_command_writes_outputs(tmp_path, capsys):

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from msckf_jax.datasets.tracks import InputError
+from msckf_jax.datasets.tracks import InputError, existing_file
 
 
 def _mav0(root) -> Path:
@@ -22,9 +22,7 @@ def _mav0(root) -> Path:
 
 def _csv_rows(path: Path) -> list[list[str]]:
     """Rows of an ASL csv without comment lines; `InputError` naming a missing file."""
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    with path.open(newline="") as f:
+    with existing_file(path).open(newline="") as f:
         return [row for row in csv.reader(f) if row and not row[0].lstrip().startswith("#")]
 
 

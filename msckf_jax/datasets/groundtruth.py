@@ -9,7 +9,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from msckf_jax.datasets.tracks import InputError
+from msckf_jax.datasets.tracks import InputError, existing_file, open_text
+from msckf_jax.state import NavState, nav_state
 
 
 class GroundTruth(NamedTuple):
@@ -24,10 +25,9 @@ class GroundTruth(NamedTuple):
 
 
 def _read_rows(path: Path) -> np.ndarray:
-    opener = gzip.open if path.suffix == ".gz" else open
     rows = []
     try:
-        with opener(path, "rt") as f:
+        with open_text(path) as f:
             for line_no, line in enumerate(f, start=1):
                 line = line.strip()
                 if not line or line.startswith("#") or line[0].isalpha():
@@ -50,9 +50,7 @@ def _read_rows(path: Path) -> np.ndarray:
 
 def load_groundtruth(path) -> GroundTruth:
     """Read EuRoC csv (17 columns, ns) or TUM (8 columns, s) ground truth."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
+    path = existing_file(path)
     data = _read_rows(path)
     nan3 = np.full((len(data), 3), np.nan)
     if data.shape[1] == 17:
@@ -66,3 +64,14 @@ def load_groundtruth(path) -> GroundTruth:
         raise InputError(f"{path}: timestamps not increasing")
     q = gt.q_nb / np.linalg.norm(gt.q_nb, axis=1, keepdims=True)
     return gt._replace(q_nb=np.where(q[:, :1] < 0, -q, q))
+
+
+def nav_state_at(gt: GroundTruth, t: float, source="ground truth") -> NavState:
+    """The ground-truth navigation state (with biases) within 50 ms of ``t`` (s)."""
+    i = int(np.argmin(np.abs(gt.t - t)))
+    if abs(gt.t[i] - t) > 0.05:
+        raise InputError(f"{source}: no ground truth within 50 ms of t = {t:.3f} s")
+    if not np.all(np.isfinite(gt.v_n[i])):
+        raise InputError(f"{source}: a ground-truth start needs velocity and biases "
+                         "(EuRoC csv), not TUM")
+    return nav_state(gt.t[i], gt.q_nb[i], gt.v_n[i], gt.p_n[i], gt.bg_b[i], gt.ba_b[i])

@@ -37,7 +37,16 @@ class TrackSequence(NamedTuple):
     meta: dict  # key -> value strings
 
 
-def _open_text(path: Path):
+def existing_file(path) -> Path:
+    """``path`` as a `Path`; `InputError` naming it when it is not a file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    return path
+
+
+def open_text(path: Path):
+    """Text stream of ``path``, gunzipped when it ends in ``.gz``."""
     if path.suffix == ".gz":
         return gzip.open(path, "rt", newline="")
     return path.open(newline="")
@@ -55,13 +64,11 @@ def _floats(row, cols, path, line):
 
 def load_tracks(path) -> TrackSequence:
     """Read a feature-track CSV; raises `InputError` naming the file and line on bad input."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
+    path = existing_file(path)
     col = {name: i for i, name in enumerate(HEADER)}
     imu, obs, meta, frame_t = [], [], {}, {}
     try:
-        with _open_text(path) as f:
+        with open_text(path) as f:
             reader = csv.reader(f)
             header = next(reader, None)
             if header is None or [h.strip() for h in header[: len(HEADER)]] != HEADER:
@@ -109,3 +116,36 @@ def load_tracks(path) -> TrackSequence:
         obs_xy=obs[:, 2:4],
         meta=meta,
     )
+
+
+def write_tracks(path, tracks: TrackSequence, meta: dict, epoch_s: float = 0.0) -> None:
+    """Write ``tracks`` as a feature-track CSV that `load_tracks` reads back bit-identically.
+
+    Times are written as ``epoch_s + t`` (``t_abs``) and relative to the first event
+    (``t_rel``); a frame comes before an IMU sample of the same time and ``seq`` counts these
+    events; the IMU bias columns are zero. ``meta``: key -> value rows written first.
+    """
+    nf = len(tracks.frame_t)
+    event_t = np.concatenate([tracks.frame_t, tracks.imu_t])
+    event_kind = np.concatenate([np.zeros(nf), np.ones(len(tracks.imu_t))])
+    order = np.lexsort((event_kind, event_t))
+    seq = np.empty(len(order), dtype=np.int64)
+    seq[order] = np.arange(len(order))
+    frame_seq, imu_seq = seq[:nf].tolist(), seq[nf:].tolist()
+    t_abs = (epoch_s + event_t).tolist()
+    t_rel = (event_t - event_t.min()).tolist()
+    events = [""] * len(order)
+    imu_vals = np.concatenate([tracks.gyro_b, tracks.accel_b], axis=1).tolist()
+    for j, vals in enumerate(imu_vals):
+        events[imu_seq[j]] = (f"imu,{t_abs[nf + j]},{t_rel[nf + j]},{imu_seq[j]},,,"
+                              + ",".join(map(str, vals)) + ",0,0,0,0,0,0,,,,\n")
+    lines = [[] for _ in range(nf)]
+    for k, i, (x, y) in zip(tracks.obs_frame.tolist(), tracks.obs_id.tolist(),
+                            tracks.obs_xy.tolist()):
+        lines[k].append(f"vision_feature,{t_abs[k]},{t_rel[k]},{frame_seq[k]},{k},{i}"
+                        f"{',' * 12},{x},{y},,\n")
+    for k in range(nf):
+        events[frame_seq[k]] = "".join(lines[k])
+    blank = "," * (len(HEADER) - 3)
+    head = [",".join(HEADER)] + [f"meta{blank},{key},{value}" for key, value in meta.items()]
+    Path(path).write_text("\n".join(head) + "\n" + "".join(events))

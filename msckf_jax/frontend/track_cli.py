@@ -1,16 +1,13 @@
 """``msckf-jax track DATASET [--config FILE] --out TRACKS.csv``: run the KLT frontend on an
 EuRoC ASL folder and write the feature-track CSV that ``msckf-jax replay`` reads.
 
-The CSV holds ``meta`` rows, then ``imu`` rows (between the first and last image) and
-``vision_feature`` rows (undistorted normalized cam0 coordinates) in time order; ``seq``
-counts events (a frame is one event and comes before an IMU sample at the same time);
-``frame_idx`` counts the frames written (frames without features are skipped). The gyro
+The CSV (`msckf_jax.datasets.tracks.write_tracks`) holds the IMU between the first and last
+image and the undistorted normalized cam0 observations; ``frame_idx`` counts the frames written
+(frames without features are skipped). The gyro
 rotation between frames is bias-corrected with the mean rate of the first
 ``static_init.duration_s`` when the IMU is still then (as the filter's static initialization).
 """
 
-import csv
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -18,13 +15,11 @@ from tqdm import tqdm
 
 from msckf_jax.config import default_config_path, load_config
 from msckf_jax.datasets.euroc_images import image_index, read_image, read_imu
-from msckf_jax.datasets.tracks import HEADER
+from msckf_jax.datasets.tracks import TrackSequence, write_tracks
 from msckf_jax.frontend.camera import camera_from_config
 from msckf_jax.frontend.prediction import camera_rotation, gyro_rotation_b
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
 from msckf_jax.initialization import NotStillError, static_initialize
-
-_COLUMN = {name: i for i, name in enumerate(HEADER)}
 
 
 def add_parser(subparsers) -> None:
@@ -36,17 +31,9 @@ def add_parser(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
-def _row(row_type: str, **values) -> list[str]:
-    row = [""] * len(HEADER)
-    row[0] = row_type
-    for name, value in values.items():
-        row[_COLUMN[name]] = repr(float(value)) if isinstance(value, float) else str(value)
-    return row
-
-
-def _meta_rows(dataset: Path, camera, t0_s: float, duration_s: float) -> list[list[str]]:
+def _meta(dataset: Path, camera, t0_s: float, duration_s: float) -> dict:
     fu, fv, cu, cv = camera.intrinsics
-    meta = {
+    return {
         "format_version": 1,
         "measurement_space": "normalized",
         "source_mode": "asl",
@@ -58,21 +45,6 @@ def _meta_rows(dataset: Path, camera, t0_s: float, duration_s: float) -> list[li
         "camera_cx": cu,
         "camera_cy": cv,
     }
-    return [_row("meta", key=key, value=value) for key, value in meta.items()]
-
-
-def _imu_row(t_s: float, t0_s: float, seq: int, gyro_b, accel_b) -> list[str]:
-    values = dict(zip(("gx", "gy", "gz", "ax", "ay", "az"), map(float, [*gyro_b, *accel_b])))
-    biases = dict.fromkeys(("bgx", "bgy", "bgz", "bax", "bay", "baz"), 0)
-    return _row("imu", t_abs=t_s, t_rel=t_s - t0_s, seq=seq, **values, **biases)
-
-
-def _feature_rows(t_s: float, t0_s: float, seq: int, frame_idx: int, tracks):
-    return [
-        _row("vision_feature", t_abs=t_s, t_rel=t_s - t0_s, seq=seq, frame_idx=frame_idx,
-             landmark_id=int(i), u_norm=float(x), v_norm=float(y))
-        for i, (x, y) in zip(tracks.ids, tracks.xy_n)
-    ]
 
 
 def _static_gyro_bias(t_imu_s, gyro_b, accel_b, t0_s: float, static_config):
@@ -95,32 +67,25 @@ def run(args) -> int:
     t_frames_s = np.array([t for t, _ in images]) * 1e-9
     t_imu_s = imu_ns * 1e-9
     t0_s, t_end_s = float(t_frames_s[0]), float(t_frames_s[-1])
-    imu_rows = deque(np.flatnonzero((t_imu_s >= t0_s) & (t_imu_s <= t_end_s)))
+    in_span = (t_imu_s >= t0_s) & (t_imu_s <= t_end_s)
     gyro_bias_b = _static_gyro_bias(t_imu_s, gyro_b, accel_b, t0_s, config.static_init)
-    seq, frame_idx, state = 0, 0, None
-    with Path(args.out).open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(HEADER)
-        writer.writerows(_meta_rows(dataset, config.camera, t0_s, t_end_s - t0_s))
-        for k, (_, path) in enumerate(tqdm(images, desc="track", unit="frame")):
-            t_s = float(t_frames_s[k])
-            while imu_rows and t_imu_s[imu_rows[0]] < t_s:
-                i = imu_rows.popleft()
-                writer.writerow(_imu_row(float(t_imu_s[i]), t0_s, seq, gyro_b[i], accel_b[i]))
-                seq += 1
-            image = read_image(path)
-            if state is None:
-                state, tracks = initial_state(tracker_config, cam, image)
-            else:
-                R_b0b1 = gyro_rotation_b(t_imu_s, gyro_b, float(t_frames_s[k - 1]), t_s,
-                                         gyro_bias_b)
-                R_cp = camera_rotation(R_b0b1, config.camera.R_bc)
-                state, tracks = track_frame(tracker_config, cam, state, image, R_cp)
-            if len(tracks.ids):
-                writer.writerows(_feature_rows(t_s, t0_s, seq, frame_idx, tracks))
-                seq += 1
-                frame_idx += 1
-        for i in imu_rows:
-            writer.writerow(_imu_row(float(t_imu_s[i]), t0_s, seq, gyro_b[i], accel_b[i]))
-            seq += 1
+    state, frame_t, obs_frame, obs_id, obs_xy = None, [], [], [], []
+    for k, (_, path) in enumerate(tqdm(images, desc="track", unit="frame")):
+        t_s = float(t_frames_s[k])
+        image = read_image(path)
+        if state is None:
+            state, tracks = initial_state(tracker_config, cam, image)
+        else:
+            R_b0b1 = gyro_rotation_b(t_imu_s, gyro_b, float(t_frames_s[k - 1]), t_s, gyro_bias_b)
+            R_cp = camera_rotation(R_b0b1, config.camera.R_bc)
+            state, tracks = track_frame(tracker_config, cam, state, image, R_cp)
+        if len(tracks.ids):
+            obs_frame.append(np.full(len(tracks.ids), len(frame_t)))
+            obs_id.append(np.asarray(tracks.ids))
+            obs_xy.append(np.asarray(tracks.xy_n))
+            frame_t.append(t_s)
+    sequence = TrackSequence(
+        t_imu_s[in_span], gyro_b[in_span], accel_b[in_span], np.asarray(frame_t),
+        np.concatenate(obs_frame), np.concatenate(obs_id), np.concatenate(obs_xy), {})
+    write_tracks(args.out, sequence, _meta(dataset, config.camera, t0_s, t_end_s - t0_s))
     return 0

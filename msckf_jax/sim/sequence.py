@@ -10,6 +10,7 @@ import numpy as np
 
 from msckf_jax.config import Config
 from msckf_jax.datasets.groundtruth import GroundTruth
+from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.sim.features import FeatureTracks, room_landmarks, simulate_tracks
 from msckf_jax.sim.imu import ImuData, sample_times, synthesize_imu
 from msckf_jax.sim.trajectory import Trajectory, evaluate, quaternions, time_span
@@ -23,6 +24,13 @@ class Simulation(NamedTuple):
     truth: GroundTruth  # at the frame times; body (IMU) in n, true biases
     epoch_ns: int  # absolute time (ns) of t = 0
     settings: dict  # name -> value of the settings that produced the run
+
+
+def track_sequence(sim: Simulation) -> TrackSequence:
+    """The simulated IMU and feature observations as the backend's input."""
+    tr = sim.tracks
+    return TrackSequence(sim.imu.t, sim.imu.gyro_b, sim.imu.accel_b, tr.t, tr.obs_frame,
+                         tr.obs_id, tr.obs_xy, dict(sim.settings))
 
 
 def truth_at(traj: Trajectory, imu: ImuData, t) -> GroundTruth:
