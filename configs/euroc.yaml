@@ -15,6 +15,9 @@ imu:
   rate_hz: 200.0
   gravity: 9.81            # m/s^2
   max_gap_s: 0.05          # s
+topics:
+  imu: /imu0
+  image: /cam0/image_raw
 static_init:
   duration_s: 2.0          # s of still data averaged
   max_gyro_std: 0.02       # rad/s, std of 0.1 s means
@@ -29,6 +32,8 @@ filter:
   max_depth: 60.0           # m
   min_parallax_deg: 1.0     # deg
   zupt_max_disparity_px: 0.5
+  divergence_max_sigma: 50.0   # m
+  divergence_gated_frames: 20
 noise:
   gyro_noise_density: 1.6968e-04     # rad/s/sqrt(Hz)   (sensor.yaml gyroscope_noise_density)
   accel_noise_density: 2.0e-03       # m/s^2/sqrt(Hz)   (accelerometer_noise_density)

@@ -14,7 +14,7 @@ from msckf_jax.datasets.tracks import load_tracks
 from msckf_jax.filter import make_filter
 from msckf_jax.geometry import quat_to_rot
 from msckf_jax.pipeline import run_tracks
-from msckf_jax.replay_cli import DEMO_GT, DEMO_TRACKS
+from msckf_jax.run_cli import DEMO_GT, DEMO_TRACKS
 from msckf_jax.state import nav_state
 from msckf_jax.track_table import FramePlan
 

@@ -3,7 +3,7 @@
 import argparse
 import sys
 
-from msckf_jax import __version__, bench, replay_cli
+from msckf_jax import __version__, bench, eval_cli, run_cli
 from msckf_jax.frontend import track_cli
 from msckf_jax.sim import cli as sim_cli
 
@@ -15,8 +15,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"msckf-jax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    replay_cli.add_parsers(sub)
+    run_cli.add_parsers(sub)
     bench.add_parser(sub)
+    eval_cli.add_parser(sub)
     track_cli.add_parser(sub)
     sim_cli.add_parser(sub)
     return parser

@@ -87,6 +87,14 @@ class ImuConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class TopicsConfig:
+    """ROS topics read from bags."""
+
+    imu: str  # sensor_msgs/Imu
+    image: str  # sensor_msgs/Image or sensor_msgs/CompressedImage
+
+
+@dataclasses.dataclass(frozen=True)
 class StaticInitConfig:
     """Static initialization from a still interval."""
 
@@ -108,6 +116,8 @@ class FilterConfig:
     max_depth: float  # m, farthest accepted feature depth
     min_parallax_deg: float  # deg, smallest accepted angle between two observing rays
     zupt_max_disparity_px: float  # px, median feature motion below which a frame is still
+    divergence_max_sigma: float  # m, position std beyond which the filter has diverged
+    divergence_gated_frames: int  # frames in a row with every candidate gated: diverged
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,6 +126,7 @@ class Config:
 
     camera: CameraConfig
     imu: ImuConfig
+    topics: TopicsConfig
     static_init: StaticInitConfig
     filter: FilterConfig
     noise: NoiseParams

@@ -1,4 +1,4 @@
-"""Trajectory output and metrics: TUM files, SE(3) alignment, ATE."""
+"""Trajectory output and metrics: TUM files, SE(3) and position+yaw alignment, ATE."""
 
 from pathlib import Path
 from typing import NamedTuple
@@ -13,11 +13,33 @@ class Alignment(NamedTuple):
     t: np.ndarray  # (3,)
 
 
+TUM_HEADER = "# timestamp tx ty tz qx qy qz qw\n"
+
+
+def _tum_rows(t, p_n, q_nb) -> str:
+    q = np.asarray(q_nb).reshape(-1, 4)
+    rows = np.column_stack([np.atleast_1d(t), np.reshape(p_n, (-1, 3)), q[:, 1:], q[:, :1]])
+    return "".join(" ".join(f"{v:.9f}" for v in row) + "\n" for row in rows)
+
+
 def write_tum(path, t, p_n, q_nb) -> None:
     """TUM trajectory ``t x y z qx qy qz qw`` (s, m; Hamilton, body -> nav)."""
-    q = np.asarray(q_nb)
-    rows = np.column_stack([t, p_n, q[:, 1], q[:, 2], q[:, 3], q[:, 0]])
-    np.savetxt(Path(path), rows, fmt="%.9f", header="timestamp tx ty tz qx qy qz qw")
+    Path(path).write_text(TUM_HEADER + _tum_rows(t, p_n, q_nb))
+
+
+class TumWriter:
+    """A TUM trajectory written pose by pose and flushed each time (kept on error or Ctrl-C)."""
+
+    def __init__(self, path):
+        self.file = Path(path).open("w")
+        self.file.write(TUM_HEADER)
+
+    def append(self, t: float, p_n, q_nb) -> None:
+        self.file.write(_tum_rows(t, p_n, q_nb))
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
 
 
 def associate(t_est, t_gt, p_gt, max_gap: float = 0.1):
@@ -39,6 +61,18 @@ def align_se3(p_est, p_gt) -> Alignment:
     U, _, Vt = np.linalg.svd(cov)
     S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     R = U @ S @ Vt
+    return Alignment(R, mu_g - R @ mu_e)
+
+
+def align_yaw(p_est, p_gt) -> Alignment:
+    """Least-squares rotation about the z (gravity) axis and translation taking ``p_est`` to
+    ``p_gt`` (m): the 4-DoF alignment of VIO, whose roll and pitch are observable."""
+    mu_e, mu_g = p_est.mean(axis=0), p_gt.mean(axis=0)
+    e, g = p_est - mu_e, p_gt - mu_g
+    yaw = np.arctan2(np.sum(e[:, 0] * g[:, 1] - e[:, 1] * g[:, 0]),
+                     np.sum(e[:, 0] * g[:, 0] + e[:, 1] * g[:, 1]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return Alignment(R, mu_g - R @ mu_e)
 
 

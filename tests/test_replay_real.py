@@ -11,7 +11,7 @@ from msckf_jax.datasets.groundtruth import nav_state_at
 from msckf_jax.evaluation import ate_rmse
 from msckf_jax.filter import make_filter
 from msckf_jax.pipeline import run_tracks
-from msckf_jax.replay_cli import DEMO_GT, DEMO_TRACKS
+from msckf_jax.run_cli import DEMO_GT, DEMO_TRACKS
 
 
 @pytest.fixture(scope="module")

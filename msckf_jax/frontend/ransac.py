@@ -47,5 +47,5 @@ def two_point_ransac(
     t_c /= np.maximum(np.linalg.norm(t_c, axis=1, keepdims=True), 1e-300)
     inliers = epipolar_distance(t_c, f_r, f_c) < threshold
     best = inliers[np.argmax(inliers.sum(axis=1))]
-    t_refined = np.linalg.svd(normals[best])[2][-1]
+    t_refined = np.linalg.svd(normals[best], full_matrices=False)[2][-1]
     return epipolar_distance(t_refined[None], f_r, f_c)[0] < threshold

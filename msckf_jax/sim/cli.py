@@ -1,9 +1,12 @@
 """``msckf-jax simulate``: write a simulated sequence (feature tracks or images) and its truth."""
 
 import argparse
+import sys
 from pathlib import Path
 
 from msckf_jax.config import default_config_path, load_config
+from msckf_jax.datasets.bags import write_ros1_bag
+from msckf_jax.datasets.sequence import EurocSequence
 from msckf_jax.sim.render import make_scene, write_asl
 from msckf_jax.sim.sequence import room_box, simulate
 from msckf_jax.sim.trajectory import GENERATED, trajectory_from_file
@@ -17,7 +20,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="simulate a visual-inertial sequence",
         description="Write groundtruth.csv (EuRoC format, at the camera times) and, with --mode "
         "features, tracks.csv (feature-track CSV) or, with --mode images, an EuRoC ASL folder "
-        "mav0/ of rendered images, for a trajectory fitted to ground truth or generated.",
+        "mav0/ of rendered images (and, with --bag, the same as the ROS1 bag sim.bag), for a "
+        "trajectory fitted to ground truth or generated.",
     )
     p.add_argument("--out", type=Path, required=True, help="output folder (created)")
     p.add_argument("--trajectory", default="figure8",
@@ -33,12 +37,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--outlier-rate", type=float, default=0.0,
                    help="fraction of observations replaced by random points")
     p.add_argument("--noiseless", action="store_true", help="no IMU or pixel noise")
+    p.add_argument("--bag", action="store_true",
+                   help="with --mode images, also write the ASL folder as the ROS1 bag sim.bag "
+                   "(the config's topics; replaced when present)")
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
     """Run ``simulate`` with parsed ``args``; returns the exit status."""
+    if args.bag and args.mode != "images":
+        print("simulate: --bag needs --mode images", file=sys.stderr)
+        return 2
     config = load_config(args.config)
     if args.trajectory in GENERATED:
         traj = GENERATED[args.trajectory](args.duration, R_bc=config.camera.R_bc)
@@ -57,6 +67,11 @@ def run(args) -> int:
                   rng=args.seed, noise_std=0.0 if args.noiseless else 0.01)
         print(f"simulate: {len(sim.tracks.t)} images, {len(sim.imu.t)} IMU samples "
               f"-> {args.out / 'mav0'}")
+        if args.bag:
+            bag = args.out / "sim.bag"
+            bag.unlink(missing_ok=True)
+            write_ros1_bag(bag, EurocSequence(args.out), config.topics)
+            print(f"simulate: ROS1 bag ({config.topics.imu}, {config.topics.image}) -> {bag}")
         return 0
     write_tracks_csv(args.out / "tracks.csv", sim, config.camera)
     print(f"simulate: {len(sim.tracks.t)} frames, {len(sim.imu.t)} IMU samples, "
