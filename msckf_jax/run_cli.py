@@ -48,10 +48,14 @@ def _execute(config, imu, frame_t, observe, gt, gt_source, init, out_dir, show_p
     out.mkdir(parents=True, exist_ok=True)
     n_frames = int(np.sum(frame_t >= float(nav0.t) - 1e-9))
     writer = TumWriter(out / "trajectory.txt")
+    started = time.perf_counter()
     with tqdm(total=n_frames, unit="frame", disable=not show_progress, file=sys.stderr) as bar:
         def progress(t, nav):
             writer.append(t, nav.p_n, nav.q_nb)
             bar.update()
+            if bar.n % 20 == 0:
+                elapsed = time.perf_counter() - started
+                bar.set_postfix(realtime=f"{(t - float(nav0.t)) / elapsed:.1f}x")
 
         try:
             result = run_frames(frame_t, imu, observe, config, nav0, progress=progress)
@@ -119,6 +123,11 @@ def run_dataset(dataset, config_path=None, gt_path=None, init="static", out_dir=
     if np.any(np.diff(frame_t) <= 0):
         k = int(np.argmax(np.diff(frame_t) <= 0)) + 1
         raise InputError(f"{sequence.source}: image timestamps not increasing at image {k}")
+    gaps = np.diff(frame_t) > 1.5 * np.median(np.diff(frame_t))
+    if gaps.any():
+        print(f"msckf-jax: warning: {sequence.source}: {int(gaps.sum())} gaps in the image "
+              f"stream (dropped frames), first after t = {frame_t[np.argmax(gaps)]:.3f} s; "
+              "the filter propagates across them", file=sys.stderr)
     frontend = OnlineFrontend(sequence, config)
     start = time.perf_counter()
     metrics, result = _execute(config, imu, frame_t, frontend, gt, gt_path or sequence.source,

@@ -106,7 +106,7 @@ def test_bad_imu(asl, tmp_path, capsys, edit, fragment):
     _expect_error(capsys, _run(asl, tmp_path / "o"), str(asl), fragment)
 
 
-def test_dropped_and_black_frames_coast(asl, tmp_path):
+def test_dropped_and_black_frames_coast(asl, tmp_path, capsys):
     """Frames missing from the index, and black frames: the filter coasts, no NaN."""
     index = asl / "mav0" / "cam0" / "data.csv"
     lines = index.read_text().splitlines()
@@ -115,11 +115,22 @@ def test_dropped_and_black_frames_coast(asl, tmp_path):
         name = line.split(",")[1]
         cv2.imwrite(str(asl / "mav0" / "cam0" / "data" / name), np.zeros((480, 752), np.uint8))
     assert _run(asl, tmp_path / "o") == 0
+    assert "dropped frames" in capsys.readouterr().err
     traj = np.loadtxt(tmp_path / "o" / "trajectory.txt")
     metrics = json.loads((tmp_path / "o" / "metrics.json").read_text())
     assert np.all(np.isfinite(traj))
     assert metrics["featureless_frames"] == 3
     assert len(traj) == metrics["frames"]
+
+
+def test_unreadable_image_mid_run_keeps_trajectory(asl, tmp_path, capsys):
+    """An error part-way names the file; the poses before it are already on disk."""
+    lines = (asl / "mav0" / "cam0" / "data.csv").read_text().splitlines()
+    broken = asl / "mav0" / "cam0" / "data" / lines[-2].split(",")[1]
+    broken.write_bytes(broken.read_bytes()[:200])
+    _expect_error(capsys, _run(asl, tmp_path / "o"), str(broken))
+    traj = np.loadtxt(tmp_path / "o" / "trajectory.txt")
+    assert len(traj) >= 4 and np.all(np.isfinite(traj))
 
 
 def test_not_still_for_static_init(asl, tmp_path, capsys):
