@@ -13,8 +13,6 @@ from msckf_jax.datasets.tracks import InputError, load_tracks
 from msckf_jax.frontend import features, track_cli
 from msckf_jax.frontend.camera import (
     camera_from_config,
-    project_points_normalized,
-    undistort_points,
 )
 from msckf_jax.frontend.prediction import (
     camera_rotation,
@@ -31,6 +29,7 @@ from msckf_jax.frontend.tracker import (
     klt_forward_backward,
     track_frame,
 )
+from msckf_jax.frontend.warp import in_view, rotated_view
 
 DATASET = shipped("euroc_v1_01_micro")
 CONFIG = TrackerConfig()
@@ -102,41 +101,15 @@ def test_static_tracks_survive_without_drift(frames, first):
     assert drift.max() < 0.5 and np.percentile(residual, 90) < 0.5
 
 
-def _rotated_view(image, R_cp):
-    """The image a camera rotated by ``R_cp`` would see (exact for pure rotation, through the
-    lens model), and the mask of pixels whose 21 px window comes from inside ``image``."""
-    w, h = CAM.resolution
-    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    uv_c = np.stack([u.ravel(), v.ravel()], -1)
-    f_p = np.column_stack([undistort_points(CAM, uv_c), np.ones(len(uv_c))]) @ R_cp  # R_pc f_c
-    maps = project_points_normalized(CAM, f_p[:, :2] / f_p[:, 2:]).reshape(h, w, 2)
-    maps = maps.astype(np.float32)
-    view = cv2.remap(image, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
-    seen = cv2.remap(np.full((h, w), 255, np.uint8), maps[..., 0], maps[..., 1],
-                     cv2.INTER_NEAREST, borderValue=0)
-    window = np.ones((CONFIG.window_px, CONFIG.window_px), np.uint8)
-    return view, cv2.erode(seen, window, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
-
-
-def _in_view(uv, seen):
-    w, h = CAM.resolution
-    ij = np.round(uv).astype(int)
-    inside = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < w) & (ij[:, 1] < h)
-    ok = inside.copy()
-    ok[inside] = seen[ij[inside, 1], ij[inside, 0]]
-    return ok
-
-
 def test_gyro_prediction_on_rotated_real_frames(frames, first):
     _, tracks = first
     axis = np.array([0.2, 1.0, 0.1]) / np.linalg.norm([0.2, 1.0, 0.1])
     within = {}
     for degrees in (2, 5, 10, 15):
         R_cp = cv2.Rodrigues(axis * np.deg2rad(degrees))[0]
-        view, seen = _rotated_view(frames[0], R_cp)
+        view, seen = rotated_view(CAM, frames[0], R_cp, CONFIG.window_px)
         truth = predict_pixels(CAM, tracks.uv, tracks.xy_n, R_cp)
-        visible = _in_view(truth, seen)
+        visible = in_view(truth, seen)
         for name, guess in (("gyro", truth), ("none", tracks.uv)):
             uv, ok = klt_forward_backward(CONFIG, frames[0], view, tracks.uv, guess)
             hit = ok & (np.linalg.norm(uv - truth, axis=1) < 0.5)
