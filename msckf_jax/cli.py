@@ -3,7 +3,7 @@
 import argparse
 import sys
 
-from msckf_jax import __version__, bench, eval_cli, run_cli
+from msckf_jax import __version__, bench, eval_cli, run_cli, tuning
 from msckf_jax.frontend import track_cli
 from msckf_jax.sim import cli as sim_cli
 
@@ -18,6 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     run_cli.add_parsers(sub)
     bench.add_parser(sub)
     eval_cli.add_parser(sub)
+    tuning.add_parser(sub)
     track_cli.add_parser(sub)
     sim_cli.add_parser(sub)
     return parser

@@ -1,4 +1,5 @@
-"""Filter consistency on simulated runs: NEES of position and orientation."""
+"""Filter consistency on simulated runs: NEES of position and orientation, NIS, and the
+two-sided 95 % chi-square bounds of their Monte-Carlo averages."""
 
 from typing import NamedTuple
 
@@ -10,6 +11,9 @@ from msckf_jax.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3_log
 from msckf_jax.pipeline import run_tracks
 from msckf_jax.sim.sequence import Simulation, track_sequence
 from msckf_jax.state import ATT, POS, initial_covariance, nav_state
+from msckf_jax.update import chi2_quantile
+
+Z975 = 1.959963984540054  # standard normal 97.5 % quantile
 
 
 class Nees(NamedTuple):
@@ -30,18 +34,60 @@ def perturbed_start(sim: Simulation, noise, rng):
     return nav_state(truth.t[0], np.asarray(q), truth.v_n[0] + dx[3:6], truth.p_n[0] + dx[6:9])
 
 
+def nees(p_n, q_nb, P_imu, p_true, q_true):
+    """Position and orientation NEES (3 dof each) of estimates against the truth; any leading
+    shape: ``p_n`` (..., 3) m, ``q_nb`` (..., 4), ``P_imu`` (..., 15, 15)."""
+    dp = np.asarray(p_n) - p_true
+    R_true = np.asarray(quat_to_rot(jnp.asarray(q_true)))
+    R_est = np.asarray(quat_to_rot(jnp.asarray(q_nb)))
+    phi = np.asarray(so3_log(jnp.asarray(R_true @ np.swapaxes(R_est, -1, -2))))
+    P = np.asarray(P_imu)
+
+    def quadratic(e, block):
+        return np.einsum("...i,...ij,...j->...", e, np.linalg.inv(P[..., block, block]), e)
+
+    return quadratic(dp, POS), quadratic(phi, ATT)
+
+
 def run_nees(sim: Simulation, config: Config, rng) -> Nees:
     """Run the filter on ``sim`` from a perturbed start; NEES against the simulator's truth."""
     result = run_tracks(track_sequence(sim), config, perturbed_start(sim, config.noise, rng))
     truth = sim.truth
     k = np.searchsorted(truth.t, result.t)
-    dp = result.p_n - truth.p_n[k]
-    R_true = np.asarray(quat_to_rot(jnp.asarray(truth.q_nb[k])))
-    R_est = np.asarray(quat_to_rot(jnp.asarray(result.q_nb)))
-    phi = np.asarray(so3_log(jnp.asarray(R_true @ np.swapaxes(R_est, 1, 2))))
-    P = result.P_imu
+    position, orientation = nees(result.p_n, result.q_nb, result.P_imu, truth.p_n[k],
+                                 truth.q_nb[k])
+    return Nees(result.t - result.t[0], position, orientation)
 
-    def nees(e, block):
-        return np.einsum("ki,kij,kj->k", e, np.linalg.inv(P[:, block, block]), e)
 
-    return Nees(result.t - result.t[0], nees(dp, POS), nees(phi, ATT))
+def chi2_bounds(dof, runs: int = 1) -> tuple[float, float]:
+    """Two-sided 95 % interval of the average of ``runs`` independent chi-square(``dof``)
+    values (Wilson-Hilferty)."""
+    total = dof * runs
+    return (float(chi2_quantile(total, -Z975)) / runs, float(chi2_quantile(total, Z975)) / runs)
+
+
+def nis_per_dof(nis, dof) -> tuple[float, float, float]:
+    """Summed NIS over summed degrees of freedom (arrays of per-frame sums, any shape) and its
+    two-sided 95 % chi-square interval (1 expected)."""
+    total = int(np.sum(dof))
+    lo, hi = chi2_bounds(total)
+    return float(np.sum(nis)) / total, lo / total, hi / total
+
+
+class MonteCarlo(NamedTuple):
+    """Consistency of R Monte-Carlo runs of T frames each."""
+
+    position: np.ndarray  # (T,) position NEES averaged over the runs (3 expected)
+    orientation: np.ndarray  # (T,) orientation NEES averaged over the runs (3 expected)
+    nees_bounds: tuple[float, float]  # 95 % interval of one frame's average NEES
+    nis_per_dof: float  # over all runs and frames (1 expected)
+    nis_bounds: tuple[float, float]  # its 95 % interval
+
+
+def monte_carlo(p_n, q_nb, P_imu, p_true, q_true, nis, dof) -> MonteCarlo:
+    """Statistics of stacked runs: estimates ``p_n`` (R, T, 3) m, ``q_nb`` (R, T, 4),
+    ``P_imu`` (R, T, 15, 15), the truth at the same frames, per-frame NIS and dof sums (R, T)."""
+    position, orientation = nees(p_n, q_nb, P_imu, p_true, q_true)
+    value, lo, hi = nis_per_dof(nis, dof)
+    return MonteCarlo(position.mean(0), orientation.mean(0), chi2_bounds(3, position.shape[0]),
+                      value, (lo, hi))

@@ -25,6 +25,7 @@ class FrameReport(NamedTuple):
     nis: jnp.ndarray  # () summed NIS of the fused features
     dof: jnp.ndarray  # () summed degrees of freedom of the fused features
     still: jnp.ndarray  # () bool, a zero-velocity update was applied
+    logdet: jnp.ndarray  # () summed log det S0 of the fused features (normalized image units)
 
 
 class Filter(NamedTuple):
@@ -46,8 +47,7 @@ def make_filter(config: Config) -> Filter:
 
 @functools.lru_cache(maxsize=8)
 def _make_filter(camera, gravity: float, fcfg) -> Filter:
-    R_bc = jnp.asarray(camera.R_bc)
-    p_bc = jnp.asarray(camera.p_bc)
+    R_bc, p_bc = camera.R_bc, camera.p_bc  # numpy: constants even when first built in a trace
     fu, fv = camera.intrinsics[:2]
     focal = 0.5 * (fu + fv)
 
@@ -71,10 +71,11 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
                 nis=jnp.sum(jnp.where(rep.accepted, rep.nis, 0.0)),
                 dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
                 still=plan.still,
+                logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
             )
         else:
-            zero = jnp.zeros((), jnp.int32)
-            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, plan.still)
+            zero = jnp.zeros((), int)  # the dtype of the sums above
+            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, plan.still, jnp.zeros(()))
         state = clear_rows(state, plan.clear)
         state = jax.lax.cond(state.clones.valid[plan.slot],
                              lambda s: marginalize(s, plan.slot), lambda s: s, state)

@@ -37,12 +37,19 @@ class UpdateReport(NamedTuple):
     accepted: jnp.ndarray  # (K,) bool, passed triangulation and the gate
     nis: jnp.ndarray  # (K,) normalized innovation squared of the projected residual
     dof: jnp.ndarray  # (K,) 2M - 3
+    logdet: jnp.ndarray  # (K,) log det of the dof x dof covariance of r0 (0 where unusable)
+
+
+def chi2_quantile(dof, z):
+    """Quantile of chi-square with ``dof`` degrees of freedom at the standard normal quantile
+    ``z`` (Wilson-Hilferty)."""
+    k = jnp.maximum(dof, 1).astype(jnp.float64)
+    return k * (1.0 - 2.0 / (9.0 * k) + z * jnp.sqrt(2.0 / (9.0 * k))) ** 3
 
 
 def chi2_quantile_95(dof):
     """95 % quantile of chi-square with ``dof`` degrees of freedom (Wilson-Hilferty)."""
-    k = jnp.maximum(dof, 1).astype(jnp.float64)
-    return k * (1.0 - 2.0 / (9.0 * k) + Z95 * jnp.sqrt(2.0 / (9.0 * k))) ** 3
+    return chi2_quantile(dof, Z95)
 
 
 def project(p_c):
@@ -79,7 +86,10 @@ def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
 
 
 def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
-    """Projected information (6N x 6N), vector (6N), NIS of one feature."""
+    """Projected information (6N x 6N), vector (6N), NIS and log det S0 of one feature.
+
+    S0 is (2N - 3) square: the rows of unobserved slots add ``sigma2`` eigenvalues to it.
+    """
     N = blocks.r.shape[0]
     H_f = blocks.H_f.reshape(2 * N, 3)
     Q, _ = jnp.linalg.qr(H_f, mode="complete")
@@ -98,7 +108,7 @@ def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
     S0 = V.T @ HPH @ V + sigma2 * jnp.eye(2 * N - 3)
     r0 = V.T @ r
     nis = r0 @ jnp.linalg.solve(S0, r0)
-    return info, vec, nis
+    return info, vec, nis, jnp.linalg.slogdet(S0)[1]
 
 
 def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
@@ -116,16 +126,23 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + axis_n)
     obs = obs & usable[:, None]
     blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs)
+    # an unusable feature has H_f = 0, whose QR has no derivative (NaN gradients): give it a
+    # full-rank stand-in; its weight, NIS and log det are masked, so no result changes
+    stand_in = jnp.zeros(blocks.H_f.shape[1:]).at[0, :, :2].set(jnp.eye(2)).at[1, 0, 2].set(1.0)
+    blocks = blocks._replace(H_f=jnp.where(usable[:, None, None, None], blocks.H_f, stand_in))
     sigma2 = (noise.pixel_noise / pixel_focal) ** 2
     P_cc = state.P[IMU_DIM:, IMU_DIM:]
-    info, vec, nis = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
+    info, vec, nis, logdet = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
     dof = 2 * jnp.sum(obs, axis=1) - 3
     accepted = usable & (nis < chi2_quantile_95(dof))
     weight = jnp.where(accepted, 1.0 / sigma2, 0.0)
     A_cc = jnp.einsum("k,kij->ij", weight, info)
     b_c = jnp.einsum("k,ki->i", weight, vec)
     state = _information_update(state, A_cc, b_c)
-    return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof)
+    # log det over the 2M - 3 observed dimensions: drop the unobserved slots' sigma2 eigenvalues
+    logdet = logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
+    return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof,
+                               jnp.where(usable, logdet, 0.0))
 
 
 def _information_update(state: FilterState, A_cc, b_c):

@@ -1,0 +1,233 @@
+"""Compiled replay: a pre-tracked sequence padded to fixed shapes and filtered in one `lax.scan`.
+
+`prepare` (host side) cuts the IMU into one chunk of exactly ``filter.max_imu_per_frame``
+intervals per frame and plans every frame's update with `TrackPlanner`, padding the update rows
+to ``filter.max_update_features`` (padded rows are invalid, hence masked, so the numbers equal
+the bucketed step-by-step filter of `pipeline.run_tracks`). `replay` runs propagate + on_frame
+over all frames in one compiled program (one compilation per sequence shape); its scan body is
+rematerialized (`jax.checkpoint`) so that a gradient stores only the per-frame filter state.
+Unlike `pipeline.run_frames` there is no divergence detection or reset: a diverged replay stays
+diverged (non-finite or huge covariance), which a loss sees.
+"""
+
+import functools
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from msckf_jax import ins
+from msckf_jax.config import Config
+from msckf_jax.datasets.tracks import TrackSequence
+from msckf_jax.filter import Filter, FrameReport, make_filter
+from msckf_jax.pipeline import frames_by_index
+from msckf_jax.state import IMU_DIM, NavState
+from msckf_jax.track_table import FramePlan, TrackPlanner, bucket_size
+
+
+class PaddedSequence(NamedTuple):
+    """A whole sequence as stacked device arrays, ``T`` frames (leading axis)."""
+
+    t: jnp.ndarray  # (T,) s, frame times
+    imu: ins.ImuChunk  # (T, C) IMU intervals from the previous frame (or the start) to each
+    plan: FramePlan  # (T, ...) each frame's plan, update rows padded to K
+
+
+class ReplayResult(NamedTuple):
+    """Per-frame filter output of a replay (after each frame's update)."""
+
+    p_n: jnp.ndarray  # (T, 3) m
+    q_nb: jnp.ndarray  # (T, 4) body -> nav
+    v_n: jnp.ndarray  # (T, 3) m/s
+    P_imu: jnp.ndarray  # (T, 15, 15) covariance of the IMU error state (its diagonal: variances)
+    reports: FrameReport  # (T,) each
+
+
+def slice_tracks(tracks: TrackSequence, t0: float, t1: float) -> TrackSequence:
+    """The frames with times in ``[t0, t1]`` (s), re-indexed from 0, and the IMU samples that
+    cover them (one sample either side)."""
+    keep = np.flatnonzero((tracks.frame_t >= t0) & (tracks.frame_t <= t1))
+    if keep.size == 0:
+        raise ValueError(f"slice_tracks: no frame in [{t0}, {t1}] s")
+    obs = (tracks.obs_frame >= keep[0]) & (tracks.obs_frame <= keep[-1])
+    lo = max(int(np.searchsorted(tracks.imu_t, t0, side="right")) - 1, 0)
+    hi = int(np.searchsorted(tracks.imu_t, t1, side="left")) + 1
+    imu = slice(lo, hi)
+    return TrackSequence(tracks.imu_t[imu], tracks.gyro_b[imu], tracks.accel_b[imu],
+                         tracks.frame_t[keep], tracks.obs_frame[obs] - keep[0],
+                         tracks.obs_id[obs], tracks.obs_xy[obs], dict(tracks.meta))
+
+
+def planner_for(config: Config) -> TrackPlanner:
+    """A fresh `TrackPlanner` with the capacities and ZUPT threshold of ``config``."""
+    fcfg = config.filter
+    fu, fv = config.camera.intrinsics[:2]
+    return TrackPlanner(fcfg.max_features, fcfg.max_clones, fcfg.max_update_features,
+                        0.5 * (fu + fv), fcfg.zupt_max_disparity_px)
+
+
+def frame_chunk(tracks: TrackSequence, t0: float, t1: float, capacity: int) -> ins.ImuChunk:
+    """The IMU intervals from ``t0`` to ``t1`` (s) as one chunk of ``capacity`` intervals;
+    ValueError when they need more (raise ``filter.max_imu_per_frame`` in the config)."""
+    lo = max(int(np.searchsorted(tracks.imu_t, t0)) - 1, 0)
+    hi = int(np.searchsorted(tracks.imu_t, t1)) + 1
+    chunks = ins.imu_chunks(tracks.imu_t[lo:hi], tracks.gyro_b[lo:hi], tracks.accel_b[lo:hi],
+                            t0, t1, capacity)
+    if len(chunks) > 1:
+        raise ValueError(
+            f"the IMU intervals from {t0:.6f} s to {t1:.6f} s do not fit in one chunk of "
+            f"filter.max_imu_per_frame = {capacity}; raise filter.max_imu_per_frame in the "
+            "configuration YAML")
+    return chunks[0]
+
+
+def pad_plan(plan: FramePlan, K: int) -> FramePlan:
+    """``plan`` with its bucketed update rows padded to ``K`` (padded rows are invalid)."""
+    n = plan.update_rows.shape[0]
+    rows = np.zeros(K, dtype=np.int32)
+    rows[:n] = plan.update_rows
+    valid = np.zeros(K, dtype=bool)
+    valid[:n] = plan.update_valid
+    return plan._replace(update_rows=rows, update_valid=valid)
+
+
+def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequence:
+    """Host side: the frames at or after ``nav0.t`` as a `PaddedSequence` (the same chunks and
+    plans as `pipeline.run_tracks`)."""
+    fcfg = config.filter
+    frames = frames_by_index(tracks)
+    planner = planner_for(config)
+    first = int(np.searchsorted(tracks.frame_t, float(nav0.t) - 1e-9))
+    t_prev = float(nav0.t)
+    chunks, plans = [], []
+    for k in range(first, len(tracks.frame_t)):
+        t_frame = float(tracks.frame_t[k])
+        chunks.append(frame_chunk(tracks, t_prev, t_frame, fcfg.max_imu_per_frame))
+        plans.append(pad_plan(planner.plan(*frames[k])[0], fcfg.max_update_features))
+        t_prev = t_frame
+    return PaddedSequence(jnp.asarray(tracks.frame_t[first:]), stack(chunks), stack(plans))
+
+
+def stack(trees):
+    """Pytrees of identical structure and shapes stacked on a new leading axis (device arrays);
+    ValueError naming the shapes when they differ."""
+    shapes = {tuple(np.shape(x) for x in jax.tree_util.tree_leaves(t)) for t in trees}
+    if len(shapes) > 1:
+        raise ValueError(f"stack: the pytrees differ in shape: {sorted(shapes)[:2]}")
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *trees)
+
+
+def replay(noise, padded: PaddedSequence, nav0: NavState, config: Config) -> ReplayResult:
+    """The filter from ``nav0`` over ``padded`` in one compiled scan; ``noise``: `NoiseParams`
+    (differentiable)."""
+    return replay_program(config)(noise, padded, nav0)
+
+
+def replay_program(config: Config):
+    """The jitted ``(noise, padded, nav0) -> ReplayResult`` for the static settings of
+    ``config``; cached, and compiled once per sequence shape."""
+    return _replay_program(make_filter(config), config.filter.max_update_features)
+
+
+def bucketed_on_frame(filt: Filter, K: int):
+    """``on_frame`` on a plan padded to ``K`` rows that runs the update size `bucket_size`
+    picks (0, 8 or K rows, via `lax.switch`): the step-by-step filter's code path, at its cost.
+    Under `vmap` every branch runs."""
+    sizes = sorted({bucket_size(n, K) for n in (0, min(8, K), K)})
+
+    def branch(size):
+        def on_frame(state, plan, noise):
+            plan = plan._replace(update_rows=plan.update_rows[:size],
+                                 update_valid=plan.update_valid[:size])
+            return filt.on_frame(state, plan, noise)
+        return on_frame
+
+    def on_frame(state, plan: FramePlan, noise):
+        n = jnp.sum(plan.update_valid)
+        index = jnp.searchsorted(jnp.asarray(sizes), n)  # the smallest size >= n
+        return jax.lax.switch(index, [branch(size) for size in sizes], state, plan, noise)
+
+    return on_frame
+
+
+@functools.lru_cache(maxsize=8)
+def _replay_program(filt: Filter, K: int):
+    on_frame = bucketed_on_frame(filt, K)
+
+    def run(noise, padded: PaddedSequence, nav0: NavState) -> ReplayResult:
+        @jax.checkpoint
+        def body(state, frame):
+            chunk, plan = frame
+            state = filt.propagate(state, chunk, noise)
+            state, report = on_frame(state, plan, noise)
+            nav = state.nav
+            return state, ReplayResult(nav.p_n, nav.q_nb, nav.v_n,
+                                       state.P[:IMU_DIM, :IMU_DIM], report)
+
+        _, out = jax.lax.scan(body, filt.init(nav0, noise), (padded.imu, padded.plan))
+        return out
+
+    return jax.jit(run)
+
+
+def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
+                 runs: bool = True, params: bool = False) -> ReplayResult:
+    """`replay` vmapped over Monte-Carlo runs (``padded`` and ``nav0`` stacked with `stack`,
+    leading axis R) and/or parameter sets (``noise`` with leaf shape (S,)); the result's leading
+    axes are (S, R) in that order where batched."""
+    fn = replay_program(config)
+    if runs:
+        fn = jax.vmap(fn, in_axes=(None, 0, 0))
+    if params:
+        fn = jax.vmap(fn, in_axes=(0, None, None))
+    return fn(noise, padded, nav0)
+
+
+def _seconds(fn) -> float:
+    start = time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - start
+
+
+def bench_replay_scan(config: Config, mc_runs: int = 32, mc_duration_s: float = 30.0) -> dict:
+    """Timings (s, this machine) of the compiled replay on the shipped 30 s real V1_01 tracks:
+    compilation, replay real-time factor, one NLL gradient as a multiple of one replay, and
+    Monte-Carlo throughput of `replay_batch` over ``mc_runs`` simulated figure-eight runs."""
+    from msckf_jax import tuning
+    from msckf_jax.consistency import perturbed_start
+    from msckf_jax.datasets import shipped
+    from msckf_jax.datasets.groundtruth import load_groundtruth, nav_state_at
+    from msckf_jax.datasets.tracks import load_tracks
+    from msckf_jax.run_cli import DEMO_GT, DEMO_TRACKS
+    from msckf_jax.sim import sequence, trajectory
+
+    tracks = load_tracks(shipped(*DEMO_TRACKS))
+    nav0 = nav_state_at(load_groundtruth(shipped(*DEMO_GT)), float(tracks.frame_t[0]))
+    prep_s = time.perf_counter()
+    padded = prepare(tracks, config, nav0)
+    prep_s = time.perf_counter() - prep_s
+    program = replay_program(config)
+    compile_s = _seconds(lambda: program.lower(config.noise, padded, nav0).compile())
+    program(config.noise, padded, nav0)
+    replay_s = min(_seconds(lambda: program(config.noise, padded, nav0)) for _ in range(3))
+    grad = jax.jit(jax.grad(lambda noise: tuning.nll_loss(replay(noise, padded, nav0, config))))
+    grad_compile_s = _seconds(lambda: grad(config.noise))
+    grad_s = min(_seconds(lambda: grad(config.noise)) for _ in range(2))
+    traj = trajectory.figure_eight(mc_duration_s, R_bc=config.camera.R_bc)
+    rng = np.random.default_rng(0)
+    sims = [sequence.simulate(traj, config, seed=s, prior_biases=True) for s in range(mc_runs)]
+    starts = [perturbed_start(sim, config.noise, rng) for sim in sims]
+    batch = stack([prepare(sequence.track_sequence(s), config, n) for s, n in zip(sims, starts)])
+    navs = stack(starts)
+    batch_first_s = _seconds(lambda: replay_batch(config.noise, batch, navs, config))
+    batch_s = _seconds(lambda: replay_batch(config.noise, batch, navs, config))
+    duration = float(padded.t[-1] - padded.t[0])
+    return {
+        "frames": int(padded.t.shape[0]), "prepare_s": prep_s, "compile_s": compile_s,
+        "replay_s": replay_s, "realtime_factor": duration / replay_s,
+        "grad_compile_s": grad_compile_s, "grad_s": grad_s, "grad_over_replay": grad_s / replay_s,
+        "mc_runs": mc_runs, "mc_first_call_s": batch_first_s, "mc_s": batch_s,
+        "mc_runs_per_s": mc_runs / batch_s,
+    }

@@ -1,0 +1,206 @@
+"""Gradient-based noise tuning through the compiled replay, and ``msckf-jax tune``.
+
+Losses of a `ReplayResult` (both differentiable with respect to every `NoiseParams` leaf,
+through propagation, triangulation, projection and update; masks and gating decisions are
+booleans, hence constants to the gradient):
+
+* supervised, `trajectory_loss`: mean squared position error (m^2) against ground truth at the
+  frame times, from a ground-truth start (no alignment), plus optionally a weighted squared
+  orientation error (rad^2, ``4 (1 - <q, q_gt>^2)``, the squared angle to second order);
+* self-supervised, `nll_loss`: negative log-likelihood of the fused projected innovations,
+  ``0.5 (NIS + log det S0 + dof log 2 pi)`` summed over features, per frame (nats).
+
+`tune` runs Adam on the log-parameters (positive by construction) with a cosine schedule.
+"""
+
+import argparse
+import dataclasses
+import math
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from matplotlib.figure import Figure
+from tqdm import tqdm
+
+from msckf_jax.config import Config, NoiseParams, default_config_path, load_config, save_config
+from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth, nav_state_at
+from msckf_jax.datasets.sequence import ImuSamples, check_imu
+from msckf_jax.datasets.tracks import InputError, load_tracks
+from msckf_jax.evaluation import associate
+from msckf_jax.initialization import static_initialize
+from msckf_jax.replay import PaddedSequence, ReplayResult, prepare, replay
+from msckf_jax.run_cli import _guarded
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+class Reference(NamedTuple):
+    """Ground truth at the frame times of a `PaddedSequence`."""
+
+    p_n: jnp.ndarray  # (T, 3) m
+    q_nb: jnp.ndarray  # (T, 4) nearest ground-truth sample
+    valid: jnp.ndarray  # (T,) bool, inside the ground truth and not across a gap
+
+
+class TuneResult(NamedTuple):
+    """Outcome of `tune`."""
+
+    noise: NoiseParams  # the parameters of the lowest loss seen
+    losses: np.ndarray  # (steps,) loss at each step's parameters (before its update)
+    best_loss: float
+
+
+def reference_at(gt: GroundTruth, t) -> Reference:
+    """Ground-truth positions (interpolated) and orientations (nearest) at times ``t`` (s)."""
+    t = np.asarray(t)
+    p, ok = associate(t, gt.t, gt.p_n)
+    j = np.clip(np.searchsorted(gt.t, t), 1, len(gt.t) - 1)
+    j = np.where(np.abs(gt.t[j - 1] - t) < np.abs(gt.t[j] - t), j - 1, j)
+    return Reference(jnp.asarray(p), jnp.asarray(gt.q_nb[j]), jnp.asarray(ok))
+
+
+def trajectory_loss(result: ReplayResult, ref: Reference, orientation_weight=0.0):
+    """Mean over the valid frames of ``|p - p_gt|^2`` (m^2) plus ``orientation_weight`` (m^2 /
+    rad^2) times the squared orientation error."""
+    dp2 = jnp.sum((result.p_n - ref.p_n) ** 2, axis=-1)
+    dq2 = 4.0 * (1.0 - jnp.sum(result.q_nb * ref.q_nb, axis=-1) ** 2)
+    per_frame = jnp.where(ref.valid, dp2 + orientation_weight * dq2, 0.0)
+    return jnp.sum(per_frame) / jnp.maximum(jnp.sum(ref.valid), 1)
+
+
+def nll_loss(result: ReplayResult):
+    """Negative log-likelihood of the fused innovations per frame (nats)."""
+    r = result.reports
+    return 0.5 * jnp.mean(r.nis + r.logdet + r.dof * LOG_2PI)
+
+
+def to_log(noise: NoiseParams) -> NoiseParams:
+    """Leaf-wise natural logarithm."""
+    return jax.tree_util.tree_map(jnp.log, noise)
+
+
+def from_log(theta: NoiseParams) -> NoiseParams:
+    """Leaf-wise exponential, the inverse of `to_log`."""
+    return jax.tree_util.tree_map(jnp.exp, theta)
+
+
+def sequence_loss(kind: str, padded: PaddedSequence, nav0, config: Config, ref=None,
+                  orientation_weight=0.0):
+    """``noise -> loss`` of one replay; ``kind`` "ate" (needs ``ref``) or "nll"."""
+    if kind == "ate":
+        return lambda noise: trajectory_loss(replay(noise, padded, nav0, config), ref,
+                                             orientation_weight)
+    if kind == "nll":
+        return lambda noise: nll_loss(replay(noise, padded, nav0, config))
+    raise ValueError(f"unknown loss {kind!r}: expected 'ate' or 'nll'")
+
+
+def tune(loss, noise0: NoiseParams, steps=100, learning_rate=0.05, names=None,
+         progress=False) -> TuneResult:
+    """Minimize ``loss(noise)`` with Adam on the logs of the parameters in ``names`` (default:
+    all), cosine-decayed learning rate (per step, in log units). Non-finite losses and
+    gradients (a diverged replay) are skipped. Returns the best parameters seen."""
+    names = NoiseParams._fields if names is None else tuple(names)
+    free = NoiseParams(*(n in names for n in NoiseParams._fields))
+    schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.1)
+    opt = optax.adam(schedule)
+
+    def masked_loss(theta):
+        fixed = jax.tree_util.tree_map(lambda x, f: x if f else jax.lax.stop_gradient(x),
+                                       theta, free)
+        return loss(from_log(fixed))
+
+    value_and_grad = jax.jit(jax.value_and_grad(masked_loss))
+    theta = to_log(jax.tree_util.tree_map(jnp.asarray, noise0))
+    state = opt.init(theta)
+    losses, best = [], (np.inf, theta)
+    with tqdm(total=steps, unit="step", disable=not progress, file=sys.stderr) as bar:
+        for _ in range(steps):
+            value, grad = value_and_grad(theta)
+            value = float(value)
+            losses.append(value)
+            finite = np.isfinite(value) and all(np.all(np.isfinite(g))
+                                                for g in jax.tree_util.tree_leaves(grad))
+            if finite and value < best[0]:
+                best = (value, theta)
+            if finite:
+                update, state = opt.update(grad, state)
+                theta = optax.apply_updates(theta, update)
+            bar.set_postfix(loss=f"{value:.5g}")
+            bar.update()
+    noise = NoiseParams(*(float(x) for x in from_log(best[1])))
+    return TuneResult(noise, np.asarray(losses), best[0])
+
+
+def plot_losses(path, losses, label: str) -> None:
+    """The loss curve of a tuning run as a PNG at ``path``."""
+    fig = Figure(figsize=(8.0, 5.0))
+    ax = fig.add_subplot()
+    ax.plot(np.arange(len(losses)), losses)
+    ax.set_xlabel("step")
+    ax.set_ylabel(label)
+    ax.set_title("msckf-jax tune")
+    ax.grid(True, alpha=0.3)
+    fig.savefig(path, dpi=100)
+
+
+def tune_tracks(tracks_path, loss_kind: str, gt_path=None, config_path=None, steps=100,
+                learning_rate=0.05, out="tuned.yaml", progress=True) -> dict:
+    """Tune the noise of ``config_path`` (default EuRoC) on a feature-track file; writes the
+    tuned configuration to ``out`` and its loss curve beside it (``*_loss.png``). The start is
+    the ground truth at the first frame when ``gt_path`` is given, else static."""
+    config = load_config(config_path or default_config_path())
+    tracks = load_tracks(tracks_path)
+    imu = check_imu(ImuSamples(tracks.imu_t, tracks.gyro_b, tracks.accel_b), str(tracks_path),
+                    config.imu.max_gap_s)
+    gt = load_groundtruth(gt_path) if gt_path else None
+    if loss_kind == "ate" and gt is None:
+        raise InputError("--loss ate needs ground truth (--gt)")
+    t_first = float(tracks.frame_t[0])
+    if gt is not None:
+        nav0 = nav_state_at(gt, t_first, gt_path)
+    else:
+        nav0 = static_initialize(imu.t, imu.gyro_b, imu.accel_b,
+                                 t_first + config.static_init.duration_s, config.static_init)
+    padded = prepare(tracks, config, nav0)
+    ref = reference_at(gt, np.asarray(padded.t)) if gt is not None else None
+    loss = sequence_loss(loss_kind, padded, nav0, config, ref)
+    result = tune(loss, config.noise, steps, learning_rate, progress=progress)
+    out = Path(out)
+    save_config(dataclasses.replace(config, noise=result.noise), out)
+    plot = out.with_name(out.stem + "_loss.png")
+    label = "mean squared position error (m^2)" if loss_kind == "ate" else "NLL per frame"
+    plot_losses(plot, result.losses, label)
+    return {"initial_loss": float(result.losses[0]), "best_loss": result.best_loss,
+            "config": str(out), "plot": str(plot)}
+
+
+def add_parser(subparsers) -> None:
+    """Register ``msckf-jax tune``."""
+    p = subparsers.add_parser("tune", help="tune the noise parameters on a feature-track CSV")
+    p.add_argument("tracks", help="feature-track CSV (.csv or .csv.gz)")
+    p.add_argument("--gt", help="ground truth, EuRoC csv (start state; needed by --loss ate)")
+    p.add_argument("--loss", choices=("ate", "nll"), required=True,
+                   help="ate: squared position error vs --gt; nll: innovation likelihood")
+    p.add_argument("--steps", type=int, default=100, help="Adam steps (default 100)")
+    p.add_argument("--lr", type=float, default=0.05,
+                   help="initial learning rate, log units per step (default 0.05)")
+    p.add_argument("--config", help="starting YAML configuration (default: EuRoC)")
+    p.add_argument("--out", default="tuned.yaml", help="tuned configuration (YAML)")
+    p.set_defaults(func=_run_tune)
+
+
+def _run_tune(args: argparse.Namespace) -> int:
+    def run():
+        summary = tune_tracks(args.tracks, args.loss, args.gt, args.config, args.steps,
+                              args.lr, args.out)
+        print(f"loss {summary['initial_loss']:.6g} -> {summary['best_loss']:.6g}; wrote "
+              f"{summary['config']} and {summary['plot']}")
+        return 0
+
+    return _guarded(run)

@@ -1,0 +1,74 @@
+"""Gradients of the tuning losses against finite differences, and a short tuning run."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from msckf_jax import tuning
+from msckf_jax.config import NoiseParams
+from msckf_jax.consistency import perturbed_start
+from msckf_jax.datasets.groundtruth import nav_state_at
+from msckf_jax.replay import prepare, slice_tracks
+from msckf_jax.sim import sequence, trajectory
+
+STEP = 1e-3  # central-difference step in log units (truncation ~1e-7, noise ~1e-11 relative)
+
+
+@pytest.fixture(scope="module")
+def real_losses(v101_tracks, v101_groundtruth, config):
+    """Both losses over 4 s of real tracks from 2.5 s in (still frames, then take-off)."""
+    t0 = float(v101_tracks.frame_t[0]) + 2.5
+    part = slice_tracks(v101_tracks, t0, t0 + 4.0)
+    nav0 = nav_state_at(v101_groundtruth, float(part.frame_t[0]))
+    padded = prepare(part, config, nav0)
+    ref = tuning.reference_at(v101_groundtruth, np.asarray(padded.t))
+    ate = tuning.sequence_loss("ate", padded, nav0, config, ref, orientation_weight=1.0)
+    nll = tuning.sequence_loss("nll", padded, nav0, config)
+    return lambda theta: jnp.stack([ate(tuning.from_log(theta)), nll(tuning.from_log(theta))])
+
+
+def test_gradients_match_finite_differences(real_losses, config):
+    theta = tuning.to_log(jax.tree_util.tree_map(jnp.asarray, config.noise))
+    jac = np.stack(jax.jit(jax.jacrev(real_losses))(theta), axis=1)  # (2 losses, 13)
+    losses = jax.jit(real_losses)
+    fd = np.zeros_like(jac)
+    for i in range(len(NoiseParams._fields)):
+        e = NoiseParams(*(STEP if j == i else 0.0 for j in range(len(NoiseParams._fields))))
+        plus = jax.tree_util.tree_map(jnp.add, theta, e)
+        minus = jax.tree_util.tree_map(jnp.subtract, theta, e)
+        fd[:, i] = (np.asarray(losses(plus)) - np.asarray(losses(minus))) / (2 * STEP)
+    scale = np.max(np.abs(jac), axis=1, keepdims=True)
+    err = np.abs(jac - fd)
+    for k, name in enumerate(NoiseParams._fields):
+        print(f"{name:24s} ate {jac[0, k]: .6e} ({fd[0, k]: .6e})  "
+              f"nll {jac[1, k]: .6e} ({fd[1, k]: .6e})")
+    assert np.all(np.isfinite(jac))
+    # relative 1e-4, with a floor of 1e-6 of the loss's largest gradient for the parameters
+    # that barely matter (init_sigma_position: translation is unobservable)
+    assert np.all(err <= 1e-4 * np.abs(jac) + 1e-6 * scale), err / (np.abs(jac) + 1e-300)
+    assert np.sum(np.abs(jac) > 1e-6 * scale) == 2 * 12  # all but init_sigma_position
+
+
+def test_nll_tuning_moves_toward_truth(config):
+    """Simulated 4 s figure-eight with the configured (true) noise; the pixel noise starts 10x
+    too large, the other parameters true."""
+    traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
+    sim = sequence.simulate(traj, config, seed=3, duration_s=4.0, prior_biases=True)
+    nav0 = perturbed_start(sim, config.noise, np.random.default_rng(0))
+    padded = prepare(sequence.track_sequence(sim), config, nav0)
+    truth = config.noise
+    start = truth._replace(pixel_noise=10 * truth.pixel_noise)
+    names = ("pixel_noise",)
+    loss = tuning.sequence_loss("nll", padded, nav0, config)
+    result = tuning.tune(loss, start, steps=8, learning_rate=0.3, names=names)
+    print(f"\nNLL {result.losses[0]:.4f} -> {result.best_loss:.4f}; "
+          + ", ".join(f"{n} {getattr(start, n):.3g} -> {getattr(result.noise, n):.3g} "
+                      f"(truth {getattr(truth, n):.3g})" for n in names))
+    assert result.best_loss < result.losses[0]
+    for n in names:
+        before = abs(np.log(getattr(start, n) / getattr(truth, n)))
+        assert abs(np.log(getattr(result.noise, n) / getattr(truth, n))) < before, n
+    untouched = [n for n in NoiseParams._fields if n not in names]
+    assert all(np.isclose(getattr(result.noise, n), getattr(start, n), rtol=1e-12, atol=0)
+               for n in untouched)
