@@ -1,19 +1,23 @@
-"""``msckf-jax bench``: timings of propagation, one frame's update and a whole replay (CPU)."""
+"""``msckf-jax bench``: timings of propagation, one frame's update, a whole replay, the
+compiled scan replay with its gradient, and vmapped Monte-Carlo runs (this CPU)."""
 
+import resource
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from msckf_jax import ins
+from msckf_jax import ins, tuning
 from msckf_jax.config import default_config_path, load_config
+from msckf_jax.consistency import simulated_batch
 from msckf_jax.datasets import shipped
 from msckf_jax.datasets.groundtruth import load_groundtruth, nav_state_at
 from msckf_jax.datasets.tracks import load_tracks
 from msckf_jax.filter import make_filter
 from msckf_jax.geometry import quat_to_rot
 from msckf_jax.pipeline import run_tracks
+from msckf_jax.replay import prepare, replay_batch, replay_program
 from msckf_jax.run_cli import DEMO_GT, DEMO_TRACKS
 from msckf_jax.state import nav_state
 from msckf_jax.track_table import FramePlan
@@ -88,16 +92,62 @@ def bench_replay(config) -> dict:
             "realtime_factor": duration / second.wall_s}
 
 
-def run_bench(_args=None) -> int:
+def _seconds(fn) -> float:
+    start = time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - start
+
+
+def bench_scan(config) -> dict:
+    """The compiled scan replay on the shipped 30 s real tracks: compilation, real-time
+    factor, and one NLL gradient as a multiple of one replay."""
+    tracks = load_tracks(shipped(*DEMO_TRACKS))
+    nav0 = nav_state_at(load_groundtruth(shipped(*DEMO_GT)), float(tracks.frame_t[0]))
+    prep_s = time.perf_counter()
+    padded = prepare(tracks, config, nav0)
+    prep_s = time.perf_counter() - prep_s
+    program = replay_program(config)
+    compile_s = _seconds(lambda: program.lower(config.noise, padded, nav0).compile())
+    program(config.noise, padded, nav0)
+    scan_s = min(_seconds(lambda: program(config.noise, padded, nav0)) for _ in range(3))
+    grad = jax.jit(jax.grad(tuning.loss_function("nll", config)))
+    data = tuning.LossData(padded, nav0)
+    grad_compile_s = _seconds(lambda: grad(config.noise, data))
+    grad_s = min(_seconds(lambda: grad(config.noise, data)) for _ in range(2))
+    duration = float(padded.t[-1] - padded.t[0])
+    return {"scan_prepare_s": prep_s, "scan_compile_s": compile_s, "scan_s": scan_s,
+            "scan_realtime_factor": duration / scan_s, "grad_compile_s": grad_compile_s,
+            "grad_s": grad_s, "grad_over_scan": grad_s / scan_s}
+
+
+def bench_monte_carlo(config, runs=32, duration_s=10.0) -> dict:
+    """`replay_batch` (vmap) over ``runs`` simulated flights of ``duration_s`` s."""
+    mc = simulated_batch(config, runs, duration_s)
+    first_s = _seconds(lambda: replay_batch(config.noise, mc.padded, mc.nav0, config))
+    mc_s = _seconds(lambda: replay_batch(config.noise, mc.padded, mc.nav0, config))
+    return {"mc_runs": runs, "mc_seconds_each": duration_s, "mc_first_call_s": first_s,
+            "mc_s": mc_s, "mc_runs_per_s": runs / mc_s,
+            "mc_realtime_factor": runs * duration_s / mc_s}
+
+
+def run_bench(args) -> int:
     config = load_config(default_config_path())
-    results = {}
-    for part in (bench_propagation, bench_on_frame, bench_replay):
-        results.update(part(config))
+    parts = [bench_propagation, bench_on_frame, bench_replay, bench_scan]
+    if args.mc_runs > 0:
+        parts.append(lambda c: bench_monte_carlo(c, args.mc_runs, args.mc_seconds))
+    for part in parts:
+        results = part(config)
         print(", ".join(f"{k} {v:.4g}" for k, v in results.items()), flush=True)
-        results = {}
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak_memory_mb {peak_mb:.0f}")
     return 0
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("bench", help="time propagation, on_frame and a replay on this CPU")
+    p = subparsers.add_parser("bench", help="time propagation, on_frame, replays, the "
+                                            "gradient and Monte-Carlo batches on this CPU")
+    p.add_argument("--mc-runs", type=int, default=32,
+                   help="vmapped Monte-Carlo runs (default 32; 0 skips them)")
+    p.add_argument("--mc-seconds", type=float, default=10.0,
+                   help="simulated seconds per Monte-Carlo run (default 10)")
     p.set_defaults(func=run_bench)

@@ -3,7 +3,7 @@
 import argparse
 import sys
 
-from msckf_jax import __version__, bench, eval_cli, run_cli, tuning
+from msckf_jax import __version__, bench, eval_cli, run_cli, tuning, tuning_study
 from msckf_jax.frontend import track_cli
 from msckf_jax.sim import cli as sim_cli
 
@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_parser(sub)
     eval_cli.add_parser(sub)
     tuning.add_parser(sub)
+    tuning_study.add_parser(sub)
     track_cli.add_parser(sub)
     sim_cli.add_parser(sub)
     return parser

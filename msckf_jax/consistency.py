@@ -1,5 +1,6 @@
 """Filter consistency on simulated runs: NEES of position and orientation, NIS, and the
-two-sided 95 % chi-square bounds of their Monte-Carlo averages."""
+two-sided 95 % chi-square bounds of their Monte-Carlo averages; `batch_monte_carlo` runs the
+Monte-Carlo runs as one vmapped replay."""
 
 from typing import NamedTuple
 
@@ -9,7 +10,9 @@ import numpy as np
 from msckf_jax.config import Config
 from msckf_jax.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3_log
 from msckf_jax.pipeline import run_tracks
-from msckf_jax.sim.sequence import Simulation, track_sequence
+from msckf_jax.replay import PaddedSequence, ReplayResult, prepare, replay_batch, stack
+from msckf_jax.sim import trajectory
+from msckf_jax.sim.sequence import Simulation, simulate, track_sequence
 from msckf_jax.state import ATT, POS, initial_covariance, nav_state
 from msckf_jax.update import chi2_quantile
 
@@ -91,3 +94,43 @@ def monte_carlo(p_n, q_nb, P_imu, p_true, q_true, nis, dof) -> MonteCarlo:
     value, lo, hi = nis_per_dof(nis, dof)
     return MonteCarlo(position.mean(0), orientation.mean(0), chi2_bounds(3, position.shape[0]),
                       value, (lo, hi))
+
+
+class SimulatedBatch(NamedTuple):
+    """R simulated runs of one trajectory, prepared and stacked for `replay_batch`."""
+
+    sims: list  # R `Simulation`s
+    padded: PaddedSequence  # (R, T, ...)
+    nav0: object  # `NavState`, leaves (R, ...): perturbed starts
+
+
+def simulated_batch(config: Config, runs: int, duration_s: float, seed: int = 0):
+    """``runs`` figure-eight flights of ``duration_s`` (s) with independent IMU, pixel noise,
+    biases, maps and starts perturbed from the initial covariance (seeds ``seed`` on)."""
+    traj = trajectory.figure_eight(max(duration_s, 20.0), R_bc=config.camera.R_bc)
+    rng = np.random.default_rng(seed)
+    sims = [simulate(traj, config, seed=seed + r, duration_s=duration_s, prior_biases=True)
+            for r in range(runs)]
+    starts = [perturbed_start(sim, config.noise, rng) for sim in sims]
+    padded = stack([prepare(track_sequence(sim), config, nav) for sim, nav in zip(sims, starts)])
+    return SimulatedBatch(sims, padded, stack(starts))
+
+
+def batch_statistics(batch: SimulatedBatch, out: ReplayResult) -> MonteCarlo:
+    """`monte_carlo` statistics of a `replay_batch` result against the simulators' truth."""
+    k = [np.searchsorted(sim.truth.t, np.asarray(t)) for sim, t in zip(batch.sims,
+                                                                        batch.padded.t)]
+    p_true = np.stack([sim.truth.p_n[i] for sim, i in zip(batch.sims, k)])
+    q_true = np.stack([sim.truth.q_nb[i] for sim, i in zip(batch.sims, k)])
+    return monte_carlo(out.p_n, out.q_nb, out.P_imu, p_true, q_true, out.reports.nis,
+                       out.reports.dof)
+
+
+def batch_monte_carlo(config: Config, runs: int, duration_s: float, seed: int = 0,
+                      noise=None) -> MonteCarlo:
+    """Consistency of ``runs`` simulated flights replayed as one vmapped program with the
+    filter noise ``noise`` (default: the true one, ``config.noise``)."""
+    batch = simulated_batch(config, runs, duration_s, seed)
+    out = replay_batch(config.noise if noise is None else noise, batch.padded, batch.nav0,
+                       config)
+    return batch_statistics(batch, out)

@@ -11,7 +11,6 @@ diverged (non-finite or huge covariance), which a loss sees.
 """
 
 import functools
-import time
 from typing import NamedTuple
 
 import jax
@@ -125,10 +124,12 @@ def replay(noise, padded: PaddedSequence, nav0: NavState, config: Config) -> Rep
     return replay_program(config)(noise, padded, nav0)
 
 
-def replay_program(config: Config):
+def replay_program(config: Config, bucketed: bool = True):
     """The jitted ``(noise, padded, nav0) -> ReplayResult`` for the static settings of
-    ``config``; cached, and compiled once per sequence shape."""
-    return _replay_program(make_filter(config), config.filter.max_update_features)
+    ``config``; cached, and compiled once per sequence shape. ``bucketed``: each frame runs the
+    update size of the step-by-step filter (`bucketed_on_frame`); else always all K rows (the
+    same numbers up to rounding; what a `vmap` runs cheapest, as it would run every bucket)."""
+    return _replay_program(make_filter(config), config.filter.max_update_features, bucketed)
 
 
 def bucketed_on_frame(filt: Filter, K: int):
@@ -153,8 +154,8 @@ def bucketed_on_frame(filt: Filter, K: int):
 
 
 @functools.lru_cache(maxsize=8)
-def _replay_program(filt: Filter, K: int):
-    on_frame = bucketed_on_frame(filt, K)
+def _replay_program(filt: Filter, K: int, bucketed: bool):
+    on_frame = bucketed_on_frame(filt, K) if bucketed else filt.on_frame
 
     def run(noise, padded: PaddedSequence, nav0: NavState) -> ReplayResult:
         @jax.checkpoint
@@ -177,57 +178,9 @@ def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
     """`replay` vmapped over Monte-Carlo runs (``padded`` and ``nav0`` stacked with `stack`,
     leading axis R) and/or parameter sets (``noise`` with leaf shape (S,)); the result's leading
     axes are (S, R) in that order where batched."""
-    fn = replay_program(config)
+    fn = replay_program(config, bucketed=False)
     if runs:
         fn = jax.vmap(fn, in_axes=(None, 0, 0))
     if params:
         fn = jax.vmap(fn, in_axes=(0, None, None))
     return fn(noise, padded, nav0)
-
-
-def _seconds(fn) -> float:
-    start = time.perf_counter()
-    jax.block_until_ready(fn())
-    return time.perf_counter() - start
-
-
-def bench_replay_scan(config: Config, mc_runs: int = 32, mc_duration_s: float = 30.0) -> dict:
-    """Timings (s, this machine) of the compiled replay on the shipped 30 s real V1_01 tracks:
-    compilation, replay real-time factor, one NLL gradient as a multiple of one replay, and
-    Monte-Carlo throughput of `replay_batch` over ``mc_runs`` simulated figure-eight runs."""
-    from msckf_jax import tuning
-    from msckf_jax.consistency import perturbed_start
-    from msckf_jax.datasets import shipped
-    from msckf_jax.datasets.groundtruth import load_groundtruth, nav_state_at
-    from msckf_jax.datasets.tracks import load_tracks
-    from msckf_jax.run_cli import DEMO_GT, DEMO_TRACKS
-    from msckf_jax.sim import sequence, trajectory
-
-    tracks = load_tracks(shipped(*DEMO_TRACKS))
-    nav0 = nav_state_at(load_groundtruth(shipped(*DEMO_GT)), float(tracks.frame_t[0]))
-    prep_s = time.perf_counter()
-    padded = prepare(tracks, config, nav0)
-    prep_s = time.perf_counter() - prep_s
-    program = replay_program(config)
-    compile_s = _seconds(lambda: program.lower(config.noise, padded, nav0).compile())
-    program(config.noise, padded, nav0)
-    replay_s = min(_seconds(lambda: program(config.noise, padded, nav0)) for _ in range(3))
-    grad = jax.jit(jax.grad(lambda noise: tuning.nll_loss(replay(noise, padded, nav0, config))))
-    grad_compile_s = _seconds(lambda: grad(config.noise))
-    grad_s = min(_seconds(lambda: grad(config.noise)) for _ in range(2))
-    traj = trajectory.figure_eight(mc_duration_s, R_bc=config.camera.R_bc)
-    rng = np.random.default_rng(0)
-    sims = [sequence.simulate(traj, config, seed=s, prior_biases=True) for s in range(mc_runs)]
-    starts = [perturbed_start(sim, config.noise, rng) for sim in sims]
-    batch = stack([prepare(sequence.track_sequence(s), config, n) for s, n in zip(sims, starts)])
-    navs = stack(starts)
-    batch_first_s = _seconds(lambda: replay_batch(config.noise, batch, navs, config))
-    batch_s = _seconds(lambda: replay_batch(config.noise, batch, navs, config))
-    duration = float(padded.t[-1] - padded.t[0])
-    return {
-        "frames": int(padded.t.shape[0]), "prepare_s": prep_s, "compile_s": compile_s,
-        "replay_s": replay_s, "realtime_factor": duration / replay_s,
-        "grad_compile_s": grad_compile_s, "grad_s": grad_s, "grad_over_replay": grad_s / replay_s,
-        "mc_runs": mc_runs, "mc_first_call_s": batch_first_s, "mc_s": batch_s,
-        "mc_runs_per_s": mc_runs / batch_s,
-    }

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from msckf_jax.geometry import quat_to_rot
+from msckf_jax.linalg import inv_spd
 
 OK, TOO_FEW_OBSERVATIONS, BAD_DEPTH, LOW_PARALLAX = 0, 1, 2, 3
 
@@ -67,7 +68,7 @@ def two_view_point(xy1, xy2, R_12, t_12):
     """
     A = jnp.stack([_bearing(xy1), -(R_12 @ _bearing(xy2))], -1)
     AtA = A.T @ A + 1e-12 * jnp.eye(2)
-    lam = jnp.linalg.solve(AtA, A.T @ t_12)
+    lam = inv_spd(AtA) @ (A.T @ t_12)
     return lam[0] * _bearing(xy1)
 
 
@@ -96,7 +97,7 @@ def triangulate(xy, obs, frame, q_nc, p_nc, valid, cfg) -> Triangulation:
         JtJ = jnp.einsum("nki,nkj->ij", J, J)
         Jte = jnp.einsum("nki,nk->i", J, e)
         damping = 1e-9 * (jnp.trace(JtJ) + 1e-12)
-        return y - jnp.linalg.solve(JtJ + damping * jnp.eye(3), Jte)
+        return y - inv_spd(JtJ + damping * jnp.eye(3)) @ Jte
 
     y = jax.lax.fori_loop(0, cfg.gn_iterations, gauss_newton, y0)
     J = inverse_depth_jacobian(y, R_iA, t_iA) * w

@@ -15,6 +15,7 @@ booleans, hence constants to the gradient):
 
 import argparse
 import dataclasses
+import functools
 import math
 import sys
 from pathlib import Path
@@ -33,8 +34,9 @@ from msckf_jax.datasets.sequence import ImuSamples, check_imu
 from msckf_jax.datasets.tracks import InputError, load_tracks
 from msckf_jax.evaluation import associate
 from msckf_jax.initialization import static_initialize
-from msckf_jax.replay import PaddedSequence, ReplayResult, prepare, replay
+from msckf_jax.replay import PaddedSequence, ReplayResult, prepare, replay_program
 from msckf_jax.run_cli import _guarded
+from msckf_jax.state import NavState
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -89,39 +91,63 @@ def from_log(theta: NoiseParams) -> NoiseParams:
     return jax.tree_util.tree_map(jnp.exp, theta)
 
 
-def sequence_loss(kind: str, padded: PaddedSequence, nav0, config: Config, ref=None,
-                  orientation_weight=0.0):
-    """``noise -> loss`` of one replay; ``kind`` "ate" (needs ``ref``) or "nll"."""
+class LossData(NamedTuple):
+    """What a loss needs besides the noise: one prepared sequence (arguments of the compiled
+    loss, so that new data of the same shapes reuses it)."""
+
+    padded: PaddedSequence
+    nav0: NavState
+    ref: Reference | None = None  # ground truth at the frames ("ate" only)
+
+
+def loss_data(padded: PaddedSequence, nav0: NavState, gt: GroundTruth | None = None):
+    """`LossData` of a prepared sequence, with the ground truth at its frames if given."""
+    return LossData(padded, nav0, None if gt is None else reference_at(gt, np.asarray(padded.t)))
+
+
+def loss_function(kind: str, config: Config, orientation_weight: float = 0.0):
+    """``(noise, data: LossData) -> loss`` of one replay; ``kind`` "ate" (the data need a
+    ``ref``) or "nll". Cached: the same object for the same static settings."""
+    if kind not in ("ate", "nll"):
+        raise ValueError(f"unknown loss {kind!r}: expected 'ate' or 'nll'")
+    return _loss_function(kind, replay_program(config), orientation_weight)
+
+
+@functools.lru_cache(maxsize=16)
+def _loss_function(kind: str, program, orientation_weight: float):
     if kind == "ate":
-        return lambda noise: trajectory_loss(replay(noise, padded, nav0, config), ref,
-                                             orientation_weight)
-    if kind == "nll":
-        return lambda noise: nll_loss(replay(noise, padded, nav0, config))
-    raise ValueError(f"unknown loss {kind!r}: expected 'ate' or 'nll'")
+        return lambda noise, d: trajectory_loss(program(noise, d.padded, d.nav0), d.ref,
+                                                orientation_weight)
+    return lambda noise, d: nll_loss(program(noise, d.padded, d.nav0))
 
 
-def tune(loss, noise0: NoiseParams, steps=100, learning_rate=0.05, names=None,
+@functools.lru_cache(maxsize=16)
+def _value_and_grad(loss, free: tuple):
+    """Jitted value and gradient of ``loss`` in the log-parameters; the leaves where ``free``
+    is False are held (no gradient)."""
+    def of_log(theta, data):
+        held = NoiseParams(*(x if f else jax.lax.stop_gradient(x) for x, f in zip(theta, free)))
+        return loss(from_log(held), data)
+
+    return jax.jit(jax.value_and_grad(of_log))
+
+
+def tune(loss, data, noise0: NoiseParams, steps=100, learning_rate=0.05, names=None,
          progress=False) -> TuneResult:
-    """Minimize ``loss(noise)`` with Adam on the logs of the parameters in ``names`` (default:
-    all), cosine-decayed learning rate (per step, in log units). Non-finite losses and
-    gradients (a diverged replay) are skipped. Returns the best parameters seen."""
+    """Minimize ``loss(noise, data)`` with Adam on the logs of the parameters in ``names``
+    (default: all), cosine-decayed learning rate (per step, in log units). Non-finite losses
+    and gradients (a diverged replay) are skipped. Returns the best parameters seen. Compiled
+    once per (loss, names, data shapes)."""
     names = NoiseParams._fields if names is None else tuple(names)
-    free = NoiseParams(*(n in names for n in NoiseParams._fields))
+    value_and_grad = _value_and_grad(loss, tuple(n in names for n in NoiseParams._fields))
     schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.1)
     opt = optax.adam(schedule)
-
-    def masked_loss(theta):
-        fixed = jax.tree_util.tree_map(lambda x, f: x if f else jax.lax.stop_gradient(x),
-                                       theta, free)
-        return loss(from_log(fixed))
-
-    value_and_grad = jax.jit(jax.value_and_grad(masked_loss))
-    theta = to_log(jax.tree_util.tree_map(jnp.asarray, noise0))
+    theta = to_log(NoiseParams(*(jnp.asarray(np.float64(x)) for x in noise0)))
     state = opt.init(theta)
     losses, best = [], (np.inf, theta)
     with tqdm(total=steps, unit="step", disable=not progress, file=sys.stderr) as bar:
         for _ in range(steps):
-            value, grad = value_and_grad(theta)
+            value, grad = value_and_grad(theta, data)
             value = float(value)
             losses.append(value)
             finite = np.isfinite(value) and all(np.all(np.isfinite(g))
@@ -167,10 +193,9 @@ def tune_tracks(tracks_path, loss_kind: str, gt_path=None, config_path=None, ste
     else:
         nav0 = static_initialize(imu.t, imu.gyro_b, imu.accel_b,
                                  t_first + config.static_init.duration_s, config.static_init)
-    padded = prepare(tracks, config, nav0)
-    ref = reference_at(gt, np.asarray(padded.t)) if gt is not None else None
-    loss = sequence_loss(loss_kind, padded, nav0, config, ref)
-    result = tune(loss, config.noise, steps, learning_rate, progress=progress)
+    data = loss_data(prepare(tracks, config, nav0), nav0, gt)
+    result = tune(loss_function(loss_kind, config), data, config.noise, steps, learning_rate,
+                  progress=progress)
     out = Path(out)
     save_config(dataclasses.replace(config, noise=result.noise), out)
     plot = out.with_name(out.stem + "_loss.png")

@@ -6,8 +6,8 @@ at 95 %. The accepted features are fused in information form: with ``A = sum H0^
 and ``b = sum H0^T r0 / s^2`` the update ``dx = (I + P A)^-1 P b``, ``P+ = (I + P A)^-1 P``
 (symmetrized) equals the Kalman update of the stacked projected rows (the QR-compressed one),
 needs no inverse of P (empty slots are zero), and never forms the stacked rows. Because each
-``H_x`` is block diagonal over clones, ``H0^T H0 = H_x^T H_x - (Q1^T H_x)^T (Q1^T H_x)`` with
-``Q1`` an orthonormal basis of ``range(H_f)``, costs O(N^2) per feature.
+``H_x`` is block diagonal over clones, ``H0^T H0 = H_x^T H_x - (H_f^T H_x)^T F^-1 (H_f^T H_x)``
+with ``F = H_f^T H_f`` (3x3) costs O(N^2) per feature. No LAPACK call: see `linalg`.
 """
 
 from typing import NamedTuple
@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from msckf_jax.geometry import quat_from_rotvec, quat_mul, quat_normalize, quat_to_rot, skew
+from msckf_jax.linalg import inv_spd, spd_quadratic_logdet
 from msckf_jax.state import BA, BG, CLONE_DIM, IMU_DIM, POS, VEL, FilterState
 from msckf_jax.triangulate import OK, triangulate
 
@@ -88,27 +89,30 @@ def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
 def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
     """Projected information (6N x 6N), vector (6N), NIS and log det S0 of one feature.
 
+    With ``F = H_f^T H_f`` the projector on the left null space of ``H_f`` is
+    ``Pi = I - H_f F^-1 H_f^T = V V^T``. The gate uses ``S = Pi H_x P H_x^T Pi + s^2 I``
+    (2N square), whose inverse is ``V S0^-1 V^T + (I - Pi) / s^2``: hence
+    ``(Pi r)^T S^-1 (Pi r) = r0^T S0^-1 r0`` and ``log det S = log det S0 + 3 log s^2``.
     S0 is (2N - 3) square: the rows of unobserved slots add ``sigma2`` eigenvalues to it.
     """
     N = blocks.r.shape[0]
     H_f = blocks.H_f.reshape(2 * N, 3)
-    Q, _ = jnp.linalg.qr(H_f, mode="complete")
-    Q1, V = Q[:, :3], Q[:, 3:]
     H_c, r = blocks.H_c, blocks.r.reshape(2 * N)
-    # M = Q1^T H_x (3 x 6N): clone i's block is Q1[2i:2i+2]^T H_c[i]
-    M = jnp.einsum("ika,ikb->aib", Q1.reshape(N, 2, 3), H_c).reshape(3, CLONE_DIM * N)
+    F_inv = inv_spd(H_f.T @ H_f)
+    # B = H_f^T H_x (3 x 6N): clone i's block is H_f[2i:2i+2]^T H_c[i]
+    B = jnp.einsum("ika,ikb->aib", blocks.H_f, H_c).reshape(3, CLONE_DIM * N)
     eye = jnp.eye(N)
     HtH = jnp.einsum("ika,ikb,ij->iajb", H_c, H_c, eye).reshape(CLONE_DIM * N, CLONE_DIM * N)
     Htr = jnp.einsum("ika,ik->ia", H_c, blocks.r).reshape(CLONE_DIM * N)
-    info = HtH - M.T @ M
-    vec = Htr - M.T @ (Q1.T @ r)
-    # gate: r0 = V^T r, S0 = V^T (H_x P H_x^T) V + s^2 I, H_x P H_x^T from the 2x6 blocks
+    info = HtH - B.T @ F_inv @ B
+    vec = Htr - B.T @ (F_inv @ (H_f.T @ r))
+    # H_x P H_x^T from the 2x6 blocks
     P_blocks = P_cc.reshape(N, CLONE_DIM, N, CLONE_DIM)
     HPH = jnp.einsum("iab,ibjc,jdc->iajd", H_c, P_blocks, H_c).reshape(2 * N, 2 * N)
-    S0 = V.T @ HPH @ V + sigma2 * jnp.eye(2 * N - 3)
-    r0 = V.T @ r
-    nis = r0 @ jnp.linalg.solve(S0, r0)
-    return info, vec, nis, jnp.linalg.slogdet(S0)[1]
+    Pi = jnp.eye(2 * N) - H_f @ F_inv @ H_f.T
+    S = Pi @ HPH @ Pi + sigma2 * jnp.eye(2 * N)
+    nis, logdet = spd_quadratic_logdet(0.5 * (S + S.T), Pi @ r)
+    return info, vec, nis, logdet - 3 * jnp.log(sigma2)
 
 
 def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
@@ -126,8 +130,8 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + axis_n)
     obs = obs & usable[:, None]
     blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs)
-    # an unusable feature has H_f = 0, whose QR has no derivative (NaN gradients): give it a
-    # full-rank stand-in; its weight, NIS and log det are masked, so no result changes
+    # an unusable feature has H_f = 0, whose F = H_f^T H_f is singular (NaN, also in gradients):
+    # give it a full-rank stand-in; its weight, NIS and log det are masked, so no result changes
     stand_in = jnp.zeros(blocks.H_f.shape[1:]).at[0, :, :2].set(jnp.eye(2)).at[1, 0, 2].set(1.0)
     blocks = blocks._replace(H_f=jnp.where(usable[:, None, None, None], blocks.H_f, stand_in))
     sigma2 = (noise.pixel_noise / pixel_focal) ** 2
@@ -185,7 +189,7 @@ def zero_velocity_update(state: FilterState, noise) -> FilterState:
     H = jnp.zeros((3, P.shape[0])).at[:, VEL].set(-jnp.eye(3))
     r = -state.nav.v_n
     R = noise.zupt_sigma_velocity**2 * jnp.eye(3)
-    K = jnp.linalg.solve(H @ P @ H.T + R, H @ P).T
+    K = (inv_spd(H @ P @ H.T + R) @ (H @ P)).T
     I_KH = jnp.eye(P.shape[0]) - K @ H
     P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
     return apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)

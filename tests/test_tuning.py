@@ -21,11 +21,11 @@ def real_losses(v101_tracks, v101_groundtruth, config):
     t0 = float(v101_tracks.frame_t[0]) + 2.5
     part = slice_tracks(v101_tracks, t0, t0 + 4.0)
     nav0 = nav_state_at(v101_groundtruth, float(part.frame_t[0]))
-    padded = prepare(part, config, nav0)
-    ref = tuning.reference_at(v101_groundtruth, np.asarray(padded.t))
-    ate = tuning.sequence_loss("ate", padded, nav0, config, ref, orientation_weight=1.0)
-    nll = tuning.sequence_loss("nll", padded, nav0, config)
-    return lambda theta: jnp.stack([ate(tuning.from_log(theta)), nll(tuning.from_log(theta))])
+    data = tuning.loss_data(prepare(part, config, nav0), nav0, v101_groundtruth)
+    ate = tuning.loss_function("ate", config, orientation_weight=1.0)
+    nll = tuning.loss_function("nll", config)
+    return lambda theta: jnp.stack([ate(tuning.from_log(theta), data),
+                                    nll(tuning.from_log(theta), data)])
 
 
 def test_gradients_match_finite_differences(real_losses, config):
@@ -56,12 +56,12 @@ def test_nll_tuning_moves_toward_truth(config):
     traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
     sim = sequence.simulate(traj, config, seed=3, duration_s=4.0, prior_biases=True)
     nav0 = perturbed_start(sim, config.noise, np.random.default_rng(0))
-    padded = prepare(sequence.track_sequence(sim), config, nav0)
+    data = tuning.loss_data(prepare(sequence.track_sequence(sim), config, nav0), nav0)
     truth = config.noise
     start = truth._replace(pixel_noise=10 * truth.pixel_noise)
     names = ("pixel_noise",)
-    loss = tuning.sequence_loss("nll", padded, nav0, config)
-    result = tuning.tune(loss, start, steps=8, learning_rate=0.3, names=names)
+    loss = tuning.loss_function("nll", config)
+    result = tuning.tune(loss, data, start, steps=8, learning_rate=0.3, names=names)
     print(f"\nNLL {result.losses[0]:.4f} -> {result.best_loss:.4f}; "
           + ", ".join(f"{n} {getattr(start, n):.3g} -> {getattr(result.noise, n):.3g} "
                       f"(truth {getattr(truth, n):.3g})" for n in names))
