@@ -1,15 +1,20 @@
 """Gradients of the tuning losses against finite differences, and a short tuning run."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from msckf_jax import tuning
-from msckf_jax.config import NoiseParams
+from msckf_jax import cli, tuning
+from msckf_jax.config import NoiseParams, load_config
 from msckf_jax.consistency import perturbed_start
+from msckf_jax.datasets import shipped
 from msckf_jax.datasets.groundtruth import nav_state_at
+from msckf_jax.datasets.tracks import write_tracks
 from msckf_jax.replay import prepare, slice_tracks
+from msckf_jax.run_cli import DEMO_GT
 from msckf_jax.sim import sequence, trajectory
 
 STEP = 1e-3  # central-difference step in log units (truncation ~1e-7, noise ~1e-11 relative)
@@ -66,9 +71,33 @@ def test_nll_tuning_moves_toward_truth(config):
           + ", ".join(f"{n} {getattr(start, n):.3g} -> {getattr(result.noise, n):.3g} "
                       f"(truth {getattr(truth, n):.3g})" for n in names))
     assert result.best_loss < result.losses[0]
+    free = tuple(n in names for n in NoiseParams._fields)
+    assert tuning._value_and_grad(loss, free)._cache_size() == 1  # no recompilation per step
     for n in names:
         before = abs(np.log(getattr(start, n) / getattr(truth, n)))
         assert abs(np.log(getattr(result.noise, n) / getattr(truth, n))) < before, n
     untouched = [n for n in NoiseParams._fields if n not in names]
     assert all(np.isclose(getattr(result.noise, n), getattr(start, n), rtol=1e-12, atol=0)
                for n in untouched)
+
+
+def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, tmp_path):
+    """``msckf-jax tune`` on 3 s of real tracks (take-off), then ``replay --config``."""
+    t0 = float(v101_tracks.frame_t[0]) + 2.5
+    part = slice_tracks(v101_tracks, t0, t0 + 3.0)
+    tracks = tmp_path / "part.csv"
+    write_tracks(tracks, part, part.meta)
+    gt = str(shipped(*DEMO_GT))
+    tuned = tmp_path / "tuned.yaml"
+    assert cli.main(["tune", str(tracks), "--gt", gt, "--loss", "ate", "--steps", "3",
+                     "--lr", "0.2", "--out", str(tuned)]) == 0
+    noise = load_config(tuned).noise
+    changed = [n for n in NoiseParams._fields if getattr(noise, n) != getattr(config.noise, n)]
+    assert changed and all(np.isfinite(getattr(noise, n)) and getattr(noise, n) > 0
+                           for n in NoiseParams._fields)
+    assert (tmp_path / "tuned_loss.png").stat().st_size > 1000
+    out = tmp_path / "out"
+    assert cli.main(["replay", str(tracks), "--gt", gt, "--config", str(tuned),
+                     "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert np.isfinite(metrics["ate_rmse_m"]) and metrics["frames"] == len(part.frame_t)
