@@ -92,9 +92,12 @@ def pad_plan(plan: FramePlan, K: int) -> FramePlan:
     return plan._replace(update_rows=rows, update_valid=valid)
 
 
-def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequence:
+def prepare(tracks: TrackSequence, config: Config, nav0: NavState,
+            imu_capacity: int | None = None) -> PaddedSequence:
     """Host side: the frames at or after ``nav0.t`` as a `PaddedSequence` (the same chunks and
-    plans as `pipeline.run_tracks`)."""
+    plans as `pipeline.run_tracks`). Each frame's chunk has ``imu_capacity`` intervals (at
+    most ``filter.max_imu_per_frame``; default: as many as the busiest frame needs). Padding
+    intervals (``dt = 0``) are exact identities, so the width changes no number."""
     fcfg = config.filter
     frames = frames_by_index(tracks)
     planner = planner_for(config)
@@ -106,6 +109,9 @@ def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequ
         chunks.append(frame_chunk(tracks, t_prev, t_frame, fcfg.max_imu_per_frame))
         plans.append(pad_plan(planner.plan(*frames[k])[0], fcfg.max_update_features))
         t_prev = t_frame
+    if imu_capacity is None:
+        imu_capacity = max(int(np.count_nonzero(np.asarray(c.dt))) for c in chunks) or 1
+    chunks = [ins.ImuChunk(*(x[:imu_capacity] for x in c)) for c in chunks]
     return PaddedSequence(jnp.asarray(tracks.frame_t[first:]), stack(chunks), stack(plans))
 
 

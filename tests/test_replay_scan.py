@@ -23,10 +23,8 @@ def first_slice(v101_tracks, v101_groundtruth, config):
     return real_slice(v101_tracks, v101_groundtruth, config, 0.0)
 
 
-def test_replay_equals_step_by_step(first_slice, config):
-    """The first 6 s (still start with ZUPT, then take-off): same numbers as run_tracks."""
-    part, nav0, padded = first_slice
-    ref = run_tracks(part, config, nav0)
+def assert_replay_equals_step_by_step(tracks, nav0, padded, config):
+    ref = run_tracks(tracks, config, nav0)
     out = replay(config.noise, padded, nav0, config)
     assert ref.resets == 0 and len(ref.t) == padded.t.shape[0]
     for name in ("p_n", "q_nb", "v_n", "P_imu"):
@@ -36,7 +34,22 @@ def test_replay_equals_step_by_step(first_slice, config):
                               getattr(ref.reports, name)), name
     np.testing.assert_allclose(np.asarray(out.reports.nis), ref.reports.nis, rtol=1e-9,
                                atol=1e-9)
+    return ref
+
+
+def test_replay_equals_step_by_step(first_slice, config):
+    """The first 6 s (still start with ZUPT, then take-off): same numbers as run_tracks."""
+    ref = assert_replay_equals_step_by_step(*first_slice, config)
     assert ref.reports.still.any() and ref.reports.used.sum() > 0
+
+
+def test_whole_real_replay_equals_step_by_step(v101_tracks, v101_groundtruth, config):
+    """All 30 s (601 frames) of the real tracks."""
+    nav0 = nav_state_at(v101_groundtruth, float(v101_tracks.frame_t[0]))
+    padded = prepare(v101_tracks, config, nav0)
+    assert padded.imu.dt.shape[1] < config.filter.max_imu_per_frame  # trimmed to the need
+    ref = assert_replay_equals_step_by_step(v101_tracks, nav0, padded, config)
+    assert len(ref.t) == 601 and ref.reports.used.sum() > 300
 
 
 def test_one_compilation_per_shape(first_slice, v101_tracks, v101_groundtruth, config):
