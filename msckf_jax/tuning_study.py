@@ -90,7 +90,7 @@ def simulated_recovery(config: Config, factors=(10.0, 0.1), duration_s=15.0, ste
     return rows
 
 
-def real_split(config: Config, split_s=15.0, steps=30, learning_rate=0.2,
+def real_split(config: Config, split_s=15.0, steps=30, learning_rate=0.05,
                losses=("ate", "nll"), progress=False) -> list[dict]:
     """The real experiment on the shipped V1_01 tracks: one row per loss."""
     tracks = load_tracks(shipped(*DEMO_TRACKS))
@@ -146,7 +146,11 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("tune-study", help="tuning from 10x-wrong noise (simulated) and "
                                                  "train/test tuning on the real tracks")
     p.add_argument("--steps", type=int, default=30, help="Adam steps per tuning (default 30)")
-    p.add_argument("--lr", type=float, default=0.2, help="initial learning rate (log units)")
+    p.add_argument("--lr", type=float, default=0.2,
+                   help="simulated: initial learning rate (log units, default 0.2)")
+    p.add_argument("--real-lr", type=float, default=0.05,
+                   help="real tracks, starting near the optimum: initial learning rate "
+                        "(default 0.05)")
     p.add_argument("--sim-seconds", type=float, default=15.0, help="simulated flight length")
     p.add_argument("--split", type=float, default=15.0, help="real tracks: seconds to tune on")
     p.add_argument("--out", help="also write the tables to this Markdown file")
@@ -157,7 +161,7 @@ def _run_study(args: argparse.Namespace) -> int:
     config = load_config(default_config_path())
     sim_rows = simulated_recovery(config, duration_s=args.sim_seconds, steps=args.steps,
                                   learning_rate=args.lr, progress=True)
-    real_rows = real_split(config, args.split, args.steps, args.lr, progress=True)
+    real_rows = real_split(config, args.split, args.steps, args.real_lr, progress=True)
     text = report(sim_rows, real_rows, config.noise)
     sys.stdout.write(text)
     if args.out:

@@ -155,8 +155,9 @@ def _information_update(state: FilterState, A_cc, b_c):
     n = P.shape[0]
     P_xc = P[:, IMU_DIM:]
     G = jnp.eye(n).at[:, IMU_DIM:].add(P_xc @ A_cc)
-    dx = jnp.linalg.solve(G, P_xc @ b_c)
-    P_new = jnp.linalg.solve(G, P)
+    # one solve for both right-hand sides: its LAPACK calls stay one chain (see `linalg`)
+    X = jnp.linalg.solve(G, jnp.concatenate([P, (P_xc @ b_c)[:, None]], axis=1))
+    P_new, dx = X[:, :n], X[:, n]
     P_new = 0.5 * (P_new + P_new.T)
     return apply_correction(state._replace(P=P_new), dx)
 
