@@ -92,12 +92,6 @@ def bench_replay(config) -> dict:
             "realtime_factor": duration / second.wall_s}
 
 
-def _seconds(fn) -> float:
-    start = time.perf_counter()
-    jax.block_until_ready(fn())
-    return time.perf_counter() - start
-
-
 def bench_scan(config) -> dict:
     """The compiled scan replay on the shipped 30 s real tracks: compilation, real-time
     factor, and one NLL gradient as a multiple of one replay."""
@@ -107,24 +101,22 @@ def bench_scan(config) -> dict:
     padded = prepare(tracks, config, nav0)
     prep_s = time.perf_counter() - prep_s
     program = replay_program(config)
-    compile_s = _seconds(lambda: program.lower(config.noise, padded, nav0).compile())
-    program(config.noise, padded, nav0)
-    scan_s = min(_seconds(lambda: program(config.noise, padded, nav0)) for _ in range(3))
+    compile_s, scan_ms = _timed(lambda: program(config.noise, padded, nav0), 3)
     grad = jax.jit(jax.grad(tuning.loss_function("nll", config)))
     data = tuning.LossData(padded, nav0)
-    grad_compile_s = _seconds(lambda: grad(config.noise, data))
-    grad_s = min(_seconds(lambda: grad(config.noise, data)) for _ in range(2))
+    grad_compile_s, grad_ms = _timed(lambda: grad(config.noise, data), 2)
+    scan_s, grad_s = 1e-3 * scan_ms, 1e-3 * grad_ms
     duration = float(padded.t[-1] - padded.t[0])
-    return {"scan_prepare_s": prep_s, "scan_compile_s": compile_s, "scan_s": scan_s,
-            "scan_realtime_factor": duration / scan_s, "grad_compile_s": grad_compile_s,
+    return {"scan_prepare_s": prep_s, "scan_first_s": compile_s, "scan_s": scan_s,
+            "scan_realtime_factor": duration / scan_s, "grad_first_s": grad_compile_s,
             "grad_s": grad_s, "grad_over_scan": grad_s / scan_s}
 
 
 def bench_monte_carlo(config, runs=32, duration_s=10.0) -> dict:
     """`replay_batch` (vmap) over ``runs`` simulated flights of ``duration_s`` s."""
     mc = simulated_batch(config, runs, duration_s)
-    first_s = _seconds(lambda: replay_batch(config.noise, mc.padded, mc.nav0, config))
-    mc_s = _seconds(lambda: replay_batch(config.noise, mc.padded, mc.nav0, config))
+    first_s, mc_ms = _timed(lambda: replay_batch(config.noise, mc.padded, mc.nav0, config), 1)
+    mc_s = 1e-3 * mc_ms
     return {"mc_runs": runs, "mc_seconds_each": duration_s, "mc_first_call_s": first_s,
             "mc_s": mc_s, "mc_runs_per_s": runs / mc_s,
             "mc_realtime_factor": runs * duration_s / mc_s}

@@ -1,9 +1,10 @@
 """Compiled replay: a pre-tracked sequence padded to fixed shapes and filtered in one `lax.scan`.
 
-`prepare` (host side) cuts the IMU into one chunk of exactly ``filter.max_imu_per_frame``
-intervals per frame and plans every frame's update with `TrackPlanner`, padding the update rows
-to ``filter.max_update_features`` (padded rows are invalid, hence masked, so the numbers equal
-the bucketed step-by-step filter of `pipeline.run_tracks`). `replay` runs propagate + on_frame
+`prepare` (host side) cuts the IMU into one chunk per frame, as wide as the busiest frame
+needs (at most ``filter.max_imu_per_frame`` intervals), and plans every frame's update with
+`TrackPlanner`, padding the update rows to ``filter.max_update_features`` (padded rows are
+invalid, hence masked, so the numbers equal the bucketed step-by-step filter of
+`pipeline.run_tracks`). `replay` runs propagate + on_frame
 over all frames in one compiled program (one compilation per sequence shape); its scan body is
 rematerialized (`jax.checkpoint`) so that a gradient stores only the per-frame filter state.
 Unlike `pipeline.run_frames` there is no divergence detection or reset: a diverged replay stays
@@ -184,9 +185,16 @@ def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
     """`replay` vmapped over Monte-Carlo runs (``padded`` and ``nav0`` stacked with `stack`,
     leading axis R) and/or parameter sets (``noise`` with leaf shape (S,)); the result's leading
     axes are (S, R) in that order where batched."""
-    fn = replay_program(config, bucketed=False)
+    program = _batch_program(make_filter(config), config.filter.max_update_features, runs,
+                             params)
+    return program(noise, padded, nav0)
+
+
+@functools.lru_cache(maxsize=8)
+def _batch_program(filt: Filter, K: int, runs: bool, params: bool):
+    fn = _replay_program(filt, K, False)
     if runs:
         fn = jax.vmap(fn, in_axes=(None, 0, 0))
     if params:
         fn = jax.vmap(fn, in_axes=(0, None, None))
-    return fn(noise, padded, nav0)
+    return jax.jit(fn)

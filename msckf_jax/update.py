@@ -7,7 +7,7 @@ and ``b = sum H0^T r0 / s^2`` the update ``dx = (I + P A)^-1 P b``, ``P+ = (I + 
 (symmetrized) equals the Kalman update of the stacked projected rows (the QR-compressed one),
 needs no inverse of P (empty slots are zero), and never forms the stacked rows. Because each
 ``H_x`` is block diagonal over clones, ``H0^T H0 = H_x^T H_x - (H_f^T H_x)^T F^-1 (H_f^T H_x)``
-with ``F = H_f^T H_f`` (3x3) costs O(N^2) per feature. No LAPACK call: see `linalg`.
+with ``F = H_f^T H_f`` (3x3) costs O(N^2) per feature. No QR; why: see `linalg`.
 """
 
 from typing import NamedTuple
