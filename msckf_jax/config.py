@@ -17,9 +17,7 @@ from typing import NamedTuple
 import numpy as np
 import yaml
 
-
-class ConfigError(ValueError):
-    """A configuration file is malformed; the message names the file and the key."""
+from msckf_jax.errors import ConfigError
 
 
 class NoiseParams(NamedTuple):

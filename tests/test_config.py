@@ -5,7 +5,6 @@ import pytest
 import yaml
 
 from msckf_jax.config import (
-    ConfigError,
     config_to_dict,
     default_config_path,
     load_config,
@@ -13,6 +12,7 @@ from msckf_jax.config import (
     save_config,
 )
 from msckf_jax.datasets import shipped
+from msckf_jax.errors import ConfigError
 
 
 def _write(tmp_path, data):

@@ -27,7 +27,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from msckf_jax.config import TopicsConfig
 from msckf_jax.datasets.sequence import Frame, ImuSamples, Sequence
-from msckf_jax.datasets.tracks import InputError
+from msckf_jax.errors import InputError
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 IMAGE_TYPE = "sensor_msgs/msg/Image"

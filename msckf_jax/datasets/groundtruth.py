@@ -9,8 +9,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from msckf_jax.datasets.tracks import InputError, existing_file, open_text
-from msckf_jax.state import NavState, nav_state
+from msckf_jax.datasets.files import existing_file, open_text
+from msckf_jax.errors import InputError
 
 
 class GroundTruth(NamedTuple):
@@ -66,12 +66,9 @@ def load_groundtruth(path) -> GroundTruth:
     return gt._replace(q_nb=np.where(q[:, :1] < 0, -q, q))
 
 
-def nav_state_at(gt: GroundTruth, t: float, source="ground truth") -> NavState:
-    """The ground-truth navigation state (with biases) within 50 ms of ``t`` (s)."""
-    i = int(np.argmin(np.abs(gt.t - t)))
-    if abs(gt.t[i] - t) > 0.05:
-        raise InputError(f"{source}: no ground truth within 50 ms of t = {t:.3f} s")
-    if not np.all(np.isfinite(gt.v_n[i])):
-        raise InputError(f"{source}: a ground-truth start needs velocity and biases "
-                         "(EuRoC csv), not TUM")
-    return nav_state(gt.t[i], gt.q_nb[i], gt.v_n[i], gt.p_n[i], gt.bg_b[i], gt.ba_b[i])
+def poses(t, p_n, q_nb) -> GroundTruth:
+    """A pose trajectory (an estimate, say) as a `GroundTruth` without velocity and biases:
+    ``t`` (N,) s, ``p_n`` (N, 3) m, ``q_nb`` (N, 4) body -> nav."""
+    nan3 = np.full((len(t), 3), np.nan)
+    return GroundTruth(np.asarray(t, float), np.asarray(p_n, float), np.asarray(q_nb, float),
+                       nan3, nan3, nan3)

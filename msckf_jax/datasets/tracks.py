@@ -14,14 +14,14 @@ from typing import NamedTuple
 
 import numpy as np
 
+from msckf_jax.datasets.files import existing_file, open_text
+from msckf_jax.datasets.sequence import ImuSamples
+from msckf_jax.errors import InputError
+
 HEADER = (
     "row_type,t_abs,t_rel,seq,frame_idx,landmark_id,gx,gy,gz,ax,ay,az,"
     "bgx,bgy,bgz,bax,bay,baz,u_norm,v_norm,key,value"
 ).split(",")
-
-
-class InputError(ValueError):
-    """Bad input data; the message names the file (and line) at fault."""
 
 
 class TrackSequence(NamedTuple):
@@ -36,20 +36,9 @@ class TrackSequence(NamedTuple):
     obs_xy: np.ndarray  # (O, 2) undistorted normalized coordinates
     meta: dict  # key -> value strings
 
-
-def existing_file(path) -> Path:
-    """``path`` as a `Path`; `InputError` naming it when it is not a file."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    return path
-
-
-def open_text(path: Path):
-    """Text stream of ``path``, gunzipped when it ends in ``.gz``."""
-    if path.suffix == ".gz":
-        return gzip.open(path, "rt", newline="")
-    return path.open(newline="")
+    def imu(self) -> ImuSamples:
+        """The IMU samples as `ImuSamples`."""
+        return ImuSamples(self.imu_t, self.gyro_b, self.accel_b)
 
 
 def _floats(row, cols, path, line):

@@ -9,7 +9,7 @@ so a point ``X_p`` (m, previous camera frame) is ``X_c = R_cp X_p + p_cp``.
 import cv2
 import numpy as np
 
-from msckf_jax.frontend.camera import Camera, project_points_normalized
+from msckf_jax.core.camera import Camera, project_points_normalized
 
 
 def gyro_rotation_b(t_imu_s, gyro_b, t0_s: float, t1_s: float, bias_b=None) -> np.ndarray:
@@ -35,11 +35,6 @@ def gyro_rotation_b(t_imu_s, gyro_b, t0_s: float, t1_s: float, bias_b=None) -> n
 def camera_rotation(R_b0_b1: np.ndarray, R_bc: np.ndarray) -> np.ndarray:
     """``R_cp``: the previous (0) to current (1) camera rotation, ``R_cb R_b1b0 R_bc``."""
     return R_bc.T @ R_b0_b1.T @ R_bc
-
-
-def translation_from_velocity(R_cp: np.ndarray, v_p: np.ndarray, dt_s: float) -> np.ndarray:
-    """``p_cp`` (m) for a camera moving at ``v_p`` (m/s, previous camera frame) for ``dt_s``."""
-    return -R_cp @ (np.asarray(v_p, dtype=np.float64) * dt_s)
 
 
 def homogeneous(xy: np.ndarray) -> np.ndarray:

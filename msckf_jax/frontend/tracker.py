@@ -17,8 +17,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from msckf_jax.core.camera import Camera, undistort_points
 from msckf_jax.frontend import features
-from msckf_jax.frontend.camera import Camera, undistort_points
 from msckf_jax.frontend.prediction import predict_pixels
 from msckf_jax.frontend.ransac import two_point_ransac
 
@@ -67,15 +67,6 @@ class FrameTracks(NamedTuple):
     uv: np.ndarray  # (N, 2) px, distorted image
     xy_n: np.ndarray  # (N, 2) undistorted normalized coordinates
     ages: np.ndarray  # (N,) int64
-
-
-class FixedSlots(NamedTuple):
-    """One frame's tracks in ``capacity`` fixed rows for the backend (DESIGN.md section 5)."""
-
-    ids: np.ndarray  # (F,) int64, -1 in empty rows
-    xy_n: np.ndarray  # (F, 2) undistorted normalized coordinates, 0 in empty rows
-    valid: np.ndarray  # (F,) bool
-    overflow: bool  # more tracks than rows (the youngest were dropped)
 
 
 @contextlib.contextmanager
@@ -242,13 +233,3 @@ def track_frame(
     with _stage(timings, "detect"):
         state = _detect(config, cam, _prune(config, cam, state._replace(image=image)), image)
     return state, _output(state)
-
-
-def fixed_slots(tracks: FrameTracks, capacity: int) -> FixedSlots:
-    """``tracks`` in ``capacity`` rows, oldest first; rows past the tracks are invalid."""
-    order = np.argsort(-tracks.ages, kind="stable")[:capacity]
-    n = len(order)
-    ids = np.full(capacity, -1, dtype=np.int64)
-    xy_n = np.zeros((capacity, 2))
-    ids[:n], xy_n[:n] = tracks.ids[order], tracks.xy_n[order]
-    return FixedSlots(ids, xy_n, np.arange(capacity) < n, len(tracks.ids) > capacity)

@@ -29,12 +29,6 @@ class FeatureTracks(NamedTuple):
     landmarks_p_n: np.ndarray  # (L, 3) m, landmark positions in n
 
 
-def box_landmarks(rng, n, lo_n, hi_n) -> np.ndarray:
-    """``n`` landmarks (n, 3) uniformly in the axis-aligned box ``[lo_n, hi_n]`` (m)."""
-    lo, hi = np.asarray(lo_n, dtype=np.float64), np.asarray(hi_n, dtype=np.float64)
-    return lo + (hi - lo) * np.random.default_rng(rng).random((n, 3))
-
-
 def room_landmarks(rng, n, size_m=(10.0, 10.0, 4.0), center_n=(0.0, 0.0, 1.5)) -> np.ndarray:
     """``n`` landmarks (n, 3) m uniformly on the walls, floor and ceiling of a box room.
 

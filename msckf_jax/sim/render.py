@@ -3,7 +3,7 @@
 The scene is the inside of an axis-aligned room (four walls, floor, ceiling) whose faces carry
 non-repeating textures of random grey rectangles at several scales (rich in corners), stored
 in one atlas of square texels. A frame is rendered by casting, for every pixel centre, the
-undistorted ray of the config's camera model (`msckf_jax.frontend.camera`) from the camera
+undistorted ray of the config's camera model (`msckf_jax.core.camera`) from the camera
 pose, intersecting the room and sampling the atlas bilinearly; then an exposure gain and
 Gaussian sensor noise are applied and the result quantized to 8 bits.
 """
@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from msckf_jax.config import CameraConfig
-from msckf_jax.frontend.camera import camera_from_config, undistort_points
+from msckf_jax.core.camera import camera_from_config, undistort_points
 from msckf_jax.sim.features import camera_poses
 from msckf_jax.sim.imu import ImuData
 from msckf_jax.sim.sequence import truth_at

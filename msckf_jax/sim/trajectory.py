@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from msckf_jax.core.geometry import quat_conj, quat_mul, quat_to_rot, rot_to_quat
 from msckf_jax.datasets.groundtruth import load_groundtruth
-from msckf_jax.geometry import quat_conj, quat_mul, quat_to_rot, rot_to_quat
 
 
 class Trajectory(NamedTuple):

@@ -1,0 +1,39 @@
+"""The ``msckf-jax`` command: one module per command, and the figures (`plots`)."""
+
+import argparse
+import sys
+
+from msckf_jax import __version__
+from msckf_jax.cli import bench, evaluate, run, simulate, study, track, tune
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every command."""
+    parser = argparse.ArgumentParser(
+        prog="msckf-jax",
+        description="Differentiable MSCKF visual-inertial odometry in JAX.",
+    )
+    parser.add_argument("--version", action="version", version=f"msckf-jax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    run.add_parsers(sub)
+    bench.add_parser(sub)
+    evaluate.add_parser(sub)
+    tune.add_parser(sub)
+    study.add_parser(sub)
+    track.add_parser(sub)
+    simulate.add_parser(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Run the command in ``argv`` (default: the process arguments); its exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,179 @@
+"""``msckf-jax bench``: timings of the frontend by stage, propagation, one frame's update, a
+whole replay, the compiled scan replay with its gradient, and vmapped Monte-Carlo runs (this
+CPU).
+
+The frontend part plays the shipped EuRoC V1_01 frames (752x480) forwards and backwards, so
+every step tracks the previous image; the first steps warm up the compiled camera functions
+and are not counted. Stages: ``pyramid`` (image preparation; the KLT pyramids themselves are
+built inside ``cv2.calcOpticalFlowPyrLK`` and count as ``track``), ``track`` (prediction,
+forward-backward KLT, undistortion), ``ransac``, ``detect`` (pruning and FAST).
+"""
+
+import resource
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from msckf_jax.config import default_config_path, load_config
+from msckf_jax.core.camera import camera_from_config
+from msckf_jax.core.filter import make_filter
+from msckf_jax.core.geometry import quat_to_rot
+from msckf_jax.core.state import FramePlan, ImuChunk, nav_state
+from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS, shipped
+from msckf_jax.datasets.euroc import iter_images
+from msckf_jax.datasets.groundtruth import load_groundtruth
+from msckf_jax.datasets.tracks import load_tracks
+from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
+from msckf_jax.pipeline import tuning
+from msckf_jax.pipeline.consistency import simulated_batch
+from msckf_jax.pipeline.initialization import nav_state_at
+from msckf_jax.pipeline.online import run_tracks
+from msckf_jax.pipeline.replay import prepare, replay_batch, replay_program
+
+STAGES = ("pyramid", "track", "ransac", "detect")
+
+
+def _timed(fn, repeats):
+    """Seconds of the first call (compilation included) and median ms of the next ``repeats``."""
+    times = []
+    for _ in range(repeats + 1):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t)
+    return times[0], 1e3 * float(np.median(times[1:]))
+
+
+def bench_frontend(config, passes: int = 4, warmup: int = 5) -> dict:
+    """Median ms per frame for each stage and in total, and the median number of tracks."""
+    tracker = TrackerConfig(max_features=config.filter.max_features)
+    cam = camera_from_config(config.camera)
+    frames = [image for _, image in iter_images(shipped("euroc_v1_01_micro"))]
+    sequence = (frames + frames[-2:0:-1]) * passes
+    state, _ = initial_state(tracker, cam, sequence[0])
+    rows, counts = [], []
+    for k, image in enumerate(sequence[1:]):
+        timings = dict.fromkeys(STAGES, 0.0)
+        state, tracks = track_frame(tracker, cam, state, image, timings=timings)
+        if k >= warmup:
+            rows.append([timings[s] for s in STAGES])
+            counts.append(len(tracks.ids))
+    ms = 1e3 * np.asarray(rows)
+    result = {f"frontend_{s}_ms": float(np.median(ms[:, i])) for i, s in enumerate(STAGES)}
+    result["frontend_total_ms"] = float(np.median(ms.sum(axis=1)))
+    result["frontend_frames"] = len(rows)
+    result["frontend_tracks"] = float(np.median(counts))
+    return result
+
+
+def bench_propagation(config, repeats=200) -> dict:
+    """10 IMU samples (one 20 Hz frame) with N_max clone slots."""
+    filt = make_filter(config)
+    nav = nav_state(0.0, [1.0, 0, 0, 0], [0.5, 0, 0], [0, 0, 0])
+    state = filt.init(nav, config.noise)
+    K = config.filter.max_imu_per_frame
+    rng = np.random.default_rng(0)
+    dt = np.zeros(K)
+    dt[:10] = 0.005
+    chunk = ImuChunk(jnp.asarray(dt), jnp.asarray(rng.normal(size=(K, 3))),
+                         jnp.asarray(rng.normal(size=(K, 3)) + [0, 0, 9.81]))
+    compile_s, ms = _timed(lambda: filt.propagate(state, chunk, config.noise), repeats)
+    return {"propagate_ms": ms, "propagate_compile_s": compile_s}
+
+
+def bench_on_frame(config, n_features=40, repeats=50) -> dict:
+    """on_frame (ZUPT check + update of ``n_features`` + marginalize + augment), full window."""
+    filt = make_filter(config)
+    N, F = config.filter.max_clones, config.filter.max_features
+    rng = np.random.default_rng(1)
+    state = filt.init(nav_state(0.0, [1.0, 0, 0, 0], [1.0, 0, 0], [0, 0, 0]), config.noise)
+    # fill the window with clones along a line and a table of consistent observations
+    for k in range(N):
+        state = state._replace(nav=state.nav._replace(p_n=jnp.array([0.05 * k, 0, 0])))
+        state = filt.on_frame(state, _plan(k % N, k, F, 0), config.noise)[0]
+    pts = rng.uniform([-2, -2, 3], [2, 2, 8], size=(F, 3))
+    c = jax.device_get(state.clones)
+    R = np.asarray(quat_to_rot(jnp.asarray(c.q_nc)))
+    p_c = np.einsum("iba,fib->fia", R, pts[:, None, :] - c.p_nc[None])
+    xy = p_c[..., :2] / p_c[..., 2:3] + rng.normal(size=(F, N, 2)) * 1e-3
+    state = state._replace(tracks=state.tracks._replace(
+        xy=jnp.asarray(xy), obs=jnp.ones((F, N), bool)))
+    plan = _plan(0, N, F, n_features)
+    compile_s, ms = _timed(lambda: filt.on_frame(state, plan, config.noise), repeats)
+    return {"on_frame_ms": ms, "on_frame_compile_s": compile_s, "features": n_features}
+
+
+def _plan(slot, frame, F, n_update):
+    rows = np.arange(n_update, dtype=np.int32)
+    return FramePlan(
+        slot=jnp.int32(slot), frame=jnp.int32(frame), xy=jnp.zeros((F, 2)),
+        seen=jnp.zeros(F, bool), update_rows=jnp.asarray(rows),
+        update_valid=jnp.ones(n_update, bool), clear=jnp.zeros(F, bool).at[rows].set(True),
+        still=jnp.bool_(False))
+
+
+def bench_replay(config) -> dict:
+    """The shipped 30 s real V1_01 tracks: first run (with compilation) and a second run."""
+    tracks = load_tracks(DEMO_TRACKS)
+    gt = load_groundtruth(DEMO_GT)
+    nav0 = nav_state_at(gt, float(tracks.frame_t[0]))
+    first = run_tracks(tracks, config, nav0)
+    second = run_tracks(tracks, config, nav0)
+    duration = float(tracks.frame_t[-1] - tracks.frame_t[0])
+    return {"replay_first_s": first.wall_s, "replay_s": second.wall_s,
+            "replay_ms_per_frame": 1e3 * second.wall_s / len(second.t),
+            "realtime_factor": duration / second.wall_s}
+
+
+def bench_scan(config) -> dict:
+    """The compiled scan replay on the shipped 30 s real tracks: compilation, real-time
+    factor, and one NLL gradient as a multiple of one replay."""
+    tracks = load_tracks(DEMO_TRACKS)
+    nav0 = nav_state_at(load_groundtruth(DEMO_GT), float(tracks.frame_t[0]))
+    prep_s = time.perf_counter()
+    padded = prepare(tracks, config, nav0)
+    prep_s = time.perf_counter() - prep_s
+    program = replay_program(config)
+    compile_s, scan_ms = _timed(lambda: program(config.noise, padded, nav0), 3)
+    grad = jax.jit(jax.grad(tuning.loss_function("nll", config)))
+    data = tuning.LossData(padded, nav0)
+    grad_compile_s, grad_ms = _timed(lambda: grad(config.noise, data), 2)
+    scan_s, grad_s = 1e-3 * scan_ms, 1e-3 * grad_ms
+    duration = float(padded.t[-1] - padded.t[0])
+    return {"scan_prepare_s": prep_s, "scan_first_s": compile_s, "scan_s": scan_s,
+            "scan_realtime_factor": duration / scan_s, "grad_first_s": grad_compile_s,
+            "grad_s": grad_s, "grad_over_scan": grad_s / scan_s}
+
+
+def bench_monte_carlo(config, runs=32, duration_s=10.0) -> dict:
+    """`replay_batch` (vmap) over ``runs`` simulated flights of ``duration_s`` s."""
+    mc = simulated_batch(config, runs, duration_s)
+    first_s, mc_ms = _timed(lambda: replay_batch(config.noise, mc.padded, mc.nav0, config), 1)
+    mc_s = 1e-3 * mc_ms
+    return {"mc_runs": runs, "mc_seconds_each": duration_s, "mc_first_call_s": first_s,
+            "mc_s": mc_s, "mc_runs_per_s": runs / mc_s,
+            "mc_realtime_factor": runs * duration_s / mc_s}
+
+
+def run_bench(args) -> int:
+    config = load_config(default_config_path())
+    parts = [bench_frontend, bench_propagation, bench_on_frame, bench_replay, bench_scan]
+    if args.mc_runs > 0:
+        parts.append(lambda c: bench_monte_carlo(c, args.mc_runs, args.mc_seconds))
+    for part in parts:
+        results = part(config)
+        print(", ".join(f"{k} {v:.4g}" for k, v in results.items()), flush=True)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak_memory_mb {peak_mb:.0f}")
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="time the frontend, propagation, on_frame, "
+                                            "replays, the gradient and Monte-Carlo batches")
+    p.add_argument("--mc-runs", type=int, default=32,
+                   help="vmapped Monte-Carlo runs (default 32; 0 skips them)")
+    p.add_argument("--mc-seconds", type=float, default=10.0,
+                   help="simulated seconds per Monte-Carlo run (default 10)")
+    p.set_defaults(func=run_bench)

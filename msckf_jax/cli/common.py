@@ -1,0 +1,18 @@
+"""What every command shares: bad input as a one-line error and exit code 2."""
+
+import sys
+
+from msckf_jax.errors import ConfigError, InputError, NotStillError
+
+
+def guarded(fn) -> int:
+    """``fn()``'s exit code; a `ConfigError`, `InputError` or `NotStillError` printed as one
+    line and 2, Ctrl-C as 130."""
+    try:
+        return fn()
+    except (ConfigError, InputError, NotStillError) as err:
+        print(f"msckf-jax: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("msckf-jax: interrupted; the trajectory so far is written", file=sys.stderr)
+        return 130

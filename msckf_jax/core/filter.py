@@ -1,0 +1,74 @@
+"""The filter as pure functions: ``init``, ``propagate``, ``on_frame`` (optax-style factory)."""
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from msckf_jax.config import Config
+from msckf_jax.core import ins
+from msckf_jax.core.augment import augment
+from msckf_jax.core.state import FilterState, FramePlan, FrameReport, NavState, initial_state
+from msckf_jax.core.triangulate import OK
+from msckf_jax.core.update import msckf_update, zero_velocity_update
+from msckf_jax.core.window import clear_rows, marginalize, record_observations
+
+
+class Filter(NamedTuple):
+    """``init(nav, noise) -> state``; ``propagate(state, chunk, noise)``;
+    ``on_frame(state, plan, noise) -> (state, report)``."""
+
+    init: callable
+    propagate: callable
+    on_frame: callable
+
+
+def make_filter(config: Config) -> Filter:
+    """The jit-compiled filter for the static settings of ``config`` (noise stays an argument).
+
+    Cached: configurations that differ only in their noise share one set of compiled functions.
+    """
+    return _make_filter(config.camera, config.imu.gravity, config.filter)
+
+
+@functools.lru_cache(maxsize=8)
+def _make_filter(camera, gravity: float, fcfg) -> Filter:
+    R_bc, p_bc = camera.R_bc, camera.p_bc  # numpy: constants even when first built in a trace
+    fu, fv = camera.intrinsics[:2]
+    focal = 0.5 * (fu + fv)
+
+    def init(nav: NavState, noise) -> FilterState:
+        return initial_state(nav, noise, fcfg.max_clones, fcfg.max_features)
+
+    def propagate(state, chunk, noise):
+        return ins.propagate(state, chunk, noise, gravity)
+
+    def on_frame(state: FilterState, plan: FramePlan, noise):
+        state = jax.lax.cond(plan.still, lambda s: zero_velocity_update(s, noise), lambda s: s,
+                             state)
+        if plan.update_rows.shape[0] > 0:
+            state, rep = msckf_update(state, plan.update_rows, plan.update_valid, noise, fcfg,
+                                      focal)
+            tried = plan.update_valid
+            report = FrameReport(
+                used=jnp.sum(rep.accepted),
+                gated=jnp.sum(tried & (rep.status == OK) & ~rep.accepted),
+                failed=jnp.sum(tried & (rep.status != OK)),
+                nis=jnp.sum(jnp.where(rep.accepted, rep.nis, 0.0)),
+                dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
+                still=plan.still,
+                logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
+            )
+        else:
+            zero = jnp.zeros((), int)  # the dtype of the sums above
+            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, plan.still, jnp.zeros(()))
+        state = clear_rows(state, plan.clear)
+        state = jax.lax.cond(state.clones.valid[plan.slot],
+                             lambda s: marginalize(s, plan.slot), lambda s: s, state)
+        state = augment(state, plan.slot, plan.frame, R_bc, p_bc)
+        state = record_observations(state, plan.slot, plan.xy, plan.seen)
+        return state, report
+
+    return Filter(init, jax.jit(propagate), jax.jit(on_frame))
+

@@ -1,0 +1,138 @@
+"""INS mechanization (eq 2-6), error model (eq 7-12) and covariance propagation.
+
+The error-state transition `transition_matrix` is the exact Jacobian of one step of the
+discrete mechanization with respect to the error state (so it agrees with autodiff to machine
+precision); to first order in ``dt`` it is ``expm(F dt)`` with F of eq (11) including the
+erratum ``-1/tau`` on the Markov diagonal. Process noise enters through G of eq (12) and is
+discretized by the trapezoid ``Q_d = 0.5 (Phi G Q G^T Phi^T + G Q G^T) dt``.
+Covariance propagation touches only the 15x15 IMU block per sample and applies the accumulated
+transition to the IMU-clone cross-covariance once per chunk: O(15^3) per sample plus
+O(15^2 6N) per chunk.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from msckf_jax.core.geometry import (
+    quat_from_rotvec,
+    quat_mul,
+    quat_normalize,
+    quat_to_rot,
+    skew,
+    so3_left_jacobian,
+)
+from msckf_jax.core.state import ATT, BA, BG, IMU_DIM, POS, VEL, FilterState, ImuChunk, NavState
+
+
+def gravity_n(gravity: float) -> jnp.ndarray:
+    """Gravity vector in the navigation frame (z up), m/s^2."""
+    return jnp.array([0.0, 0.0, -gravity])
+
+
+def markov_decay(dt, tau):
+    """Discrete first-order Markov factor ``exp(-dt / tau)`` of eq (8)."""
+    return jnp.exp(-dt / tau)
+
+
+def mechanize(nav: NavState, dt, gyro_b, accel_b, noise, gravity: float) -> NavState:
+    """One INS step of length ``dt`` (s) with bias-corrected rate and specific force, eq (2)-(6)."""
+    dtheta_b = (gyro_b - nav.bg_b) * dt
+    dv_b = (accel_b - nav.ba_b) * dt
+    R_nb = quat_to_rot(nav.q_nb)
+    q_nb = quat_normalize(quat_mul(nav.q_nb, quat_from_rotvec(dtheta_b)))
+    v_n = nav.v_n + R_nb @ (dv_b + 0.5 * jnp.cross(dtheta_b, dv_b)) + gravity_n(gravity) * dt
+    p_n = nav.p_n + 0.5 * (nav.v_n + v_n) * dt
+    return NavState(
+        t=nav.t + dt,
+        q_nb=q_nb,
+        v_n=v_n,
+        p_n=p_n,
+        bg_b=markov_decay(dt, noise.tau_gyro) * nav.bg_b,
+        ba_b=markov_decay(dt, noise.tau_accel) * nav.ba_b,
+    )
+
+
+def error_model(R_nb, f_n, noise):
+    """Continuous error dynamics ``chi' = F chi + G w``: F eq (11a), G eq (12).
+
+    ``f_n``: bias-corrected specific force in n (m/s^2). ``w`` = [gyro white, accel white,
+    gyro Markov driving, accel Markov driving], 12-D.
+    """
+    F = jnp.zeros((IMU_DIM, IMU_DIM))
+    F = F.at[ATT, BG].set(-R_nb)
+    F = F.at[VEL, ATT].set(skew(f_n))
+    F = F.at[VEL, BA].set(R_nb)
+    F = F.at[POS, VEL].set(jnp.eye(3))
+    F = F.at[BG, BG].set(-jnp.eye(3) / noise.tau_gyro)
+    F = F.at[BA, BA].set(-jnp.eye(3) / noise.tau_accel)
+    G = jnp.zeros((IMU_DIM, 12))
+    G = G.at[ATT, 0:3].set(-R_nb)
+    G = G.at[VEL, 3:6].set(R_nb)
+    G = G.at[BG, 6:9].set(jnp.eye(3))
+    G = G.at[BA, 9:12].set(jnp.eye(3))
+    return F, G
+
+
+def white_noise_psd(noise) -> jnp.ndarray:
+    """Diagonal power spectral densities of ``w`` (12-D) for G of eq (12)."""
+    return jnp.concatenate([
+        jnp.full(3, noise.gyro_noise_density**2),
+        jnp.full(3, noise.accel_noise_density**2),
+        jnp.full(3, noise.gyro_drift_noise**2),
+        jnp.full(3, noise.accel_bias_noise**2),
+    ])
+
+
+def transition_matrix(nav: NavState, dt, gyro_b, accel_b, noise) -> jnp.ndarray:
+    """Error-state transition ``Phi`` (15x15) of the step `mechanize` takes from ``nav``."""
+    dtheta_b = (gyro_b - nav.bg_b) * dt
+    dv_b = (accel_b - nav.ba_b) * dt
+    R_nb = quat_to_rot(nav.q_nb)
+    dv_sf_n = R_nb @ (dv_b + 0.5 * jnp.cross(dtheta_b, dv_b))
+    d_dv_d_eps = -0.5 * dt * R_nb @ skew(dv_b)
+    d_dv_d_nabla = dt * R_nb @ (jnp.eye(3) + 0.5 * skew(dtheta_b))
+    Phi = jnp.eye(IMU_DIM)
+    Phi = Phi.at[ATT, BG].set(-dt * R_nb @ so3_left_jacobian(dtheta_b))
+    Phi = Phi.at[VEL, ATT].set(skew(dv_sf_n))
+    Phi = Phi.at[VEL, BG].set(d_dv_d_eps)
+    Phi = Phi.at[VEL, BA].set(d_dv_d_nabla)
+    Phi = Phi.at[POS, ATT].set(0.5 * dt * skew(dv_sf_n))
+    Phi = Phi.at[POS, VEL].set(dt * jnp.eye(3))
+    Phi = Phi.at[POS, BG].set(0.5 * dt * d_dv_d_eps)
+    Phi = Phi.at[POS, BA].set(0.5 * dt * d_dv_d_nabla)
+    Phi = Phi.at[BG, BG].set(markov_decay(dt, noise.tau_gyro) * jnp.eye(3))
+    Phi = Phi.at[BA, BA].set(markov_decay(dt, noise.tau_accel) * jnp.eye(3))
+    return Phi
+
+
+def discrete_noise(Phi, nav: NavState, dt, accel_b, noise) -> jnp.ndarray:
+    """Trapezoidal ``Q_d`` (15x15, PSD) over a step of ``dt`` s."""
+    R_nb = quat_to_rot(nav.q_nb)
+    _, G = error_model(R_nb, R_nb @ (accel_b - nav.ba_b), noise)
+    GQG = (G * white_noise_psd(noise)) @ G.T
+    return 0.5 * dt * (Phi @ GQG @ Phi.T + GQG)
+
+
+def _symmetrize(P):
+    return 0.5 * (P + P.T)
+
+
+def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float) -> FilterState:
+    """Propagate the nominal state and covariance through the intervals of ``chunk``."""
+
+    def step(carry, sample):
+        nav, P_ii, Phi_acc = carry
+        dt, gyro_b, accel_b = sample
+        Phi = transition_matrix(nav, dt, gyro_b, accel_b, noise)
+        P_ii = Phi @ P_ii @ Phi.T + discrete_noise(Phi, nav, dt, accel_b, noise)
+        nav = mechanize(nav, dt, gyro_b, accel_b, noise, gravity)
+        return (nav, _symmetrize(P_ii), Phi @ Phi_acc), None
+
+    P = state.P
+    carry0 = (state.nav, P[:IMU_DIM, :IMU_DIM], jnp.eye(IMU_DIM))
+    (nav, P_ii, Phi_acc), _ = jax.lax.scan(step, carry0, chunk)
+    P_ic = Phi_acc @ P[:IMU_DIM, IMU_DIM:]
+    P = P.at[:IMU_DIM, :IMU_DIM].set(P_ii)
+    P = P.at[:IMU_DIM, IMU_DIM:].set(P_ic)
+    P = P.at[IMU_DIM:, :IMU_DIM].set(P_ic.T)
+    return state._replace(nav=nav, P=P)

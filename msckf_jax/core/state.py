@@ -1,0 +1,133 @@
+"""Filter state pytrees: nominal navigation state, clone window, covariance.
+
+Error state (eq 9, 13), the order of the covariance rows:
+``[phi (3), dv_n (3), dp_n (3), eps_b (3), nabla_b (3), (phi_Ci, dp_Ci) for each clone slot]``.
+``phi``, ``dv_n``, ``dp_n`` follow the navigation convention estimate = truth + error with
+``R_nb(est) = (I - [phi x]) R_nb``; ``eps_b``, ``nabla_b`` are the residual (uncompensated)
+gyro drift and accel bias, true minus estimated, which is what eq (7) and F of eq (11) mean.
+The covariance is ``(15 + 6 N_max)^2`` always; rows of empty clone slots are zero.
+
+Also the per-frame inputs and outputs of the jitted filter: `ImuChunk` (the IMU intervals up to
+a frame), `FramePlan` (the frame's observations and update rows, planned on the host) and
+`FrameReport` (what the update did).
+"""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+IMU_DIM = 15
+CLONE_DIM = 6
+ATT, VEL, POS, BG, BA = (slice(i, i + 3) for i in range(0, 15, 3))
+
+
+class NavState(NamedTuple):
+    """Nominal INS state at time ``t``: body (IMU) in the navigation frame n (z up)."""
+
+    t: jnp.ndarray  # () s
+    q_nb: jnp.ndarray  # (4,) Hamilton [w, x, y, z], body -> nav
+    v_n: jnp.ndarray  # (3,) m/s, body velocity in n
+    p_n: jnp.ndarray  # (3,) m, body origin in n
+    bg_b: jnp.ndarray  # (3,) rad/s, estimated gyro Markov drift
+    ba_b: jnp.ndarray  # (3,) m/s^2, estimated accel Markov bias
+
+
+class CloneWindow(NamedTuple):
+    """Fixed-capacity window of camera poses (eq 15), ``N_max`` slots."""
+
+    q_nc: jnp.ndarray  # (N, 4) camera -> nav
+    p_nc: jnp.ndarray  # (N, 3) m, camera origin in n
+    frame: jnp.ndarray  # (N,) int, frame index of the clone (-1 when empty)
+    valid: jnp.ndarray  # (N,) bool
+
+
+class TrackTable(NamedTuple):
+    """Feature observations in fixed rows, one column per clone slot (DESIGN.md section 5)."""
+
+    xy: jnp.ndarray  # (F, N, 2) undistorted normalized coordinates
+    obs: jnp.ndarray  # (F, N) bool, row f was seen in the clone of slot n
+
+
+class FilterState(NamedTuple):
+    """Everything the filter carries from one step to the next."""
+
+    nav: NavState
+    clones: CloneWindow
+    P: jnp.ndarray  # (15 + 6N, 15 + 6N) error-state covariance
+    tracks: TrackTable
+
+
+class ImuChunk(NamedTuple):
+    """IMU intervals between two frames, padded to a fixed capacity (``dt = 0`` is padding)."""
+
+    dt: jnp.ndarray  # (K,) s, length of each interval
+    gyro_b: jnp.ndarray  # (K, 3) rad/s, mean measured rate over the interval
+    accel_b: jnp.ndarray  # (K, 3) m/s^2, mean measured specific force over the interval
+
+
+class FramePlan(NamedTuple):
+    """Device inputs of one frame (fixed shapes except the bucketed ``update_rows``)."""
+
+    slot: jnp.ndarray  # () int32, window slot of this frame's clone
+    frame: jnp.ndarray  # () int32, frame index
+    xy: jnp.ndarray  # (F, 2) this frame's observation per row
+    seen: jnp.ndarray  # (F,) bool
+    update_rows: jnp.ndarray  # (K,) int32, rows used in this frame's update
+    update_valid: jnp.ndarray  # (K,) bool
+    clear: jnp.ndarray  # (F,) bool, rows forgotten after the update
+    still: jnp.ndarray  # () bool, the image did not move (zero-velocity update)
+
+
+class FrameReport(NamedTuple):
+    """Per-frame outcome of the update."""
+
+    used: jnp.ndarray  # () features fused
+    gated: jnp.ndarray  # () triangulated features rejected by the chi-square gate
+    failed: jnp.ndarray  # () features whose triangulation failed (status != OK)
+    nis: jnp.ndarray  # () summed NIS of the fused features
+    dof: jnp.ndarray  # () summed degrees of freedom of the fused features
+    still: jnp.ndarray  # () bool, a zero-velocity update was applied
+    logdet: jnp.ndarray  # () summed log det S0 of the fused features (normalized image units)
+
+
+def clone_index(slot):
+    """First covariance row of clone ``slot``."""
+    return IMU_DIM + CLONE_DIM * slot
+
+
+def nav_state(t, q_nb, v_n, p_n, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)) -> NavState:
+    """`NavState` from array-likes, in float64."""
+    f64 = lambda x: jnp.asarray(np.asarray(x, dtype=np.float64))  # noqa: E731
+    return NavState(f64(t), f64(q_nb), f64(v_n), f64(p_n), f64(bg_b), f64(ba_b))
+
+
+def empty_window(max_clones: int) -> CloneWindow:
+    """A window with every slot empty."""
+    n = max_clones
+    return CloneWindow(
+        q_nc=jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 1)),
+        p_nc=jnp.zeros((n, 3)),
+        frame=jnp.full(n, -1, dtype=jnp.int32),
+        valid=jnp.zeros(n, dtype=bool),
+    )
+
+
+def initial_covariance(noise, max_clones: int) -> jnp.ndarray:
+    """Diagonal initial covariance of the IMU block from the config's initial sigmas."""
+    sig = jnp.concatenate([
+        jnp.full(3, noise.init_sigma_attitude),
+        jnp.full(3, noise.init_sigma_velocity),
+        jnp.full(3, noise.init_sigma_position),
+        jnp.full(3, noise.init_sigma_gyro_drift),
+        jnp.full(3, noise.init_sigma_accel_bias),
+        jnp.zeros(CLONE_DIM * max_clones),
+    ])
+    return jnp.diag(sig**2)
+
+
+def initial_state(nav: NavState, noise, max_clones: int, max_features: int) -> FilterState:
+    """Filter state with an empty window, no tracks, and the configured initial uncertainty."""
+    tracks = TrackTable(jnp.zeros((max_features, max_clones, 2)),
+                        jnp.zeros((max_features, max_clones), dtype=bool))
+    return FilterState(nav, empty_window(max_clones), initial_covariance(noise, max_clones), tracks)

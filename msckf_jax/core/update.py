@@ -1,0 +1,196 @@
+"""MSCKF measurement update, eq (32)-(36) and DESIGN.md section 2 step 7.
+
+For each feature: residuals ``r = z - z_hat`` and Jacobians ``H_x`` (2x6 per observing clone)
+and ``H_f``; projection on the left null space of ``H_f`` (``2M - 3`` rows); a chi-square gate
+at 95 %. The accepted features are fused in information form: with ``A = sum H0^T H0 / s^2``
+and ``b = sum H0^T r0 / s^2`` the update ``dx = (I + P A)^-1 P b``, ``P+ = (I + P A)^-1 P``
+(symmetrized) equals the Kalman update of the stacked projected rows (the QR-compressed one),
+needs no inverse of P (empty slots are zero), and never forms the stacked rows. Because each
+``H_x`` is block diagonal over clones, ``H0^T H0 = H_x^T H_x - (H_f^T H_x)^T F^-1 (H_f^T H_x)``
+with ``F = H_f^T H_f`` (3x3) costs O(N^2) per feature. No QR; why: see `linalg`.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_normalize, quat_to_rot, skew
+from msckf_jax.core.linalg import inv_spd, spd_quadratic_logdet
+from msckf_jax.core.state import BA, BG, CLONE_DIM, IMU_DIM, POS, VEL, FilterState
+from msckf_jax.core.triangulate import OK, triangulate
+
+Z95 = 1.6448536269514722  # standard normal 95 % quantile
+
+
+class FeatureBlocks(NamedTuple):
+    """One feature's linearized measurement, per window slot."""
+
+    r: jnp.ndarray  # (N, 2) residual z - z_hat (zero where unobserved)
+    H_c: jnp.ndarray  # (N, 2, 6) d z / d [phi_C, dp_C] of each clone
+    H_f: jnp.ndarray  # (N, 2, 3) d z / d p_f_n
+
+
+class UpdateReport(NamedTuple):
+    """What one update did, per candidate feature."""
+
+    status: jnp.ndarray  # (K,) triangulation status code
+    accepted: jnp.ndarray  # (K,) bool, passed triangulation and the gate
+    nis: jnp.ndarray  # (K,) normalized innovation squared of the projected residual
+    dof: jnp.ndarray  # (K,) 2M - 3
+    logdet: jnp.ndarray  # (K,) log det of the dof x dof covariance of r0 (0 where unusable)
+
+
+def chi2_quantile(dof, z):
+    """Quantile of chi-square with ``dof`` degrees of freedom at the standard normal quantile
+    ``z`` (Wilson-Hilferty)."""
+    k = jnp.maximum(dof, 1).astype(jnp.float64)
+    return k * (1.0 - 2.0 / (9.0 * k) + z * jnp.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+def chi2_quantile_95(dof):
+    """95 % quantile of chi-square with ``dof`` degrees of freedom (Wilson-Hilferty)."""
+    return chi2_quantile(dof, Z95)
+
+
+def project(p_c):
+    """Normalized image coordinates of camera-frame points (..., 3)."""
+    z = p_c[..., 2:3]
+    z = jnp.where(jnp.abs(z) < 1e-9, 1e-9, z)
+    return p_c[..., :2] / z
+
+
+def projection_jacobian(p_c):
+    """dz/dp_c (..., 2, 3) = (1/Z) [[1, 0, -X/Z], [0, 1, -Y/Z]] (the seed lacks the 1/Z)."""
+    x, y, z = p_c[..., 0], p_c[..., 1], p_c[..., 2]
+    z = jnp.where(jnp.abs(z) < 1e-9, 1e-9, z)
+    zero = jnp.zeros_like(z)
+    return jnp.stack([
+        jnp.stack([1 / z, zero, -x / z**2], -1),
+        jnp.stack([zero, 1 / z, -y / z**2], -1),
+    ], -2)
+
+
+def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
+    """Residuals and Jacobians eq (32)-(36) for a point ``p_f_n`` in every slot."""
+    R_nc = quat_to_rot(q_nc)
+    d_n = p_f_n - p_nc
+    p_c = jnp.einsum("iba,ib->ia", R_nc, d_n)
+    J_pi = projection_jacobian(p_c)
+    R_cn = jnp.swapaxes(R_nc, -1, -2)
+    H_phi = J_pi @ R_cn @ skew(d_n)
+    H_dp = J_pi @ R_cn
+    m = obs.astype(xy.dtype)
+    r = (xy - project(p_c)) * m[:, None]
+    H_c = jnp.concatenate([H_phi, H_dp], -1) * m[:, None, None]
+    return FeatureBlocks(r, H_c, H_dp * m[:, None, None])
+
+
+def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
+    """Projected information (6N x 6N), vector (6N), NIS and log det S0 of one feature.
+
+    With ``F = H_f^T H_f`` the projector on the left null space of ``H_f`` is
+    ``Pi = I - H_f F^-1 H_f^T = V V^T``. The gate uses ``S = Pi H_x P H_x^T Pi + s^2 I``
+    (2N square), whose inverse is ``V S0^-1 V^T + (I - Pi) / s^2``: hence
+    ``(Pi r)^T S^-1 (Pi r) = r0^T S0^-1 r0`` and ``log det S = log det S0 + 3 log s^2``.
+    S0 is (2N - 3) square: the rows of unobserved slots add ``sigma2`` eigenvalues to it.
+    """
+    N = blocks.r.shape[0]
+    H_f = blocks.H_f.reshape(2 * N, 3)
+    H_c, r = blocks.H_c, blocks.r.reshape(2 * N)
+    F_inv = inv_spd(H_f.T @ H_f)
+    # B = H_f^T H_x (3 x 6N): clone i's block is H_f[2i:2i+2]^T H_c[i]
+    B = jnp.einsum("ika,ikb->aib", blocks.H_f, H_c).reshape(3, CLONE_DIM * N)
+    eye = jnp.eye(N)
+    HtH = jnp.einsum("ika,ikb,ij->iajb", H_c, H_c, eye).reshape(CLONE_DIM * N, CLONE_DIM * N)
+    Htr = jnp.einsum("ika,ik->ia", H_c, blocks.r).reshape(CLONE_DIM * N)
+    info = HtH - B.T @ F_inv @ B
+    vec = Htr - B.T @ (F_inv @ (H_f.T @ r))
+    # H_x P H_x^T from the 2x6 blocks
+    P_blocks = P_cc.reshape(N, CLONE_DIM, N, CLONE_DIM)
+    HPH = jnp.einsum("iab,ibjc,jdc->iajd", H_c, P_blocks, H_c).reshape(2 * N, 2 * N)
+    Pi = jnp.eye(2 * N) - H_f @ F_inv @ H_f.T
+    S = Pi @ HPH @ Pi + sigma2 * jnp.eye(2 * N)
+    nis, logdet = spd_quadratic_logdet(0.5 * (S + S.T), Pi @ r)
+    return info, vec, nis, logdet - 3 * jnp.log(sigma2)
+
+
+def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
+    """EKF update with the features in table ``rows`` (K,) where ``row_valid``.
+
+    ``pixel_focal``: focal length (px) converting ``noise.pixel_noise`` to normalized units.
+    Returns the corrected state and an `UpdateReport`.
+    """
+    c, tab = state.clones, state.tracks
+    xy, obs = tab.xy[rows], tab.obs[rows] & row_valid[:, None]
+    tri = jax.vmap(lambda a, o: triangulate(a, o, c.frame, c.q_nc, c.p_nc, c.valid, fcfg))(xy, obs)
+    usable = (tri.status == OK) & row_valid
+    # unusable features get a finite stand-in point (1 m along the anchor's optical axis)
+    axis_n = quat_to_rot(c.q_nc[tri.anchor])[:, :, 2]
+    p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + axis_n)
+    obs = obs & usable[:, None]
+    blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs)
+    # an unusable feature has H_f = 0, whose F = H_f^T H_f is singular (NaN, also in gradients):
+    # give it a full-rank stand-in; its weight, NIS and log det are masked, so no result changes
+    stand_in = jnp.zeros(blocks.H_f.shape[1:]).at[0, :, :2].set(jnp.eye(2)).at[1, 0, 2].set(1.0)
+    blocks = blocks._replace(H_f=jnp.where(usable[:, None, None, None], blocks.H_f, stand_in))
+    sigma2 = (noise.pixel_noise / pixel_focal) ** 2
+    P_cc = state.P[IMU_DIM:, IMU_DIM:]
+    info, vec, nis, logdet = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
+    dof = 2 * jnp.sum(obs, axis=1) - 3
+    accepted = usable & (nis < chi2_quantile_95(dof))
+    weight = jnp.where(accepted, 1.0 / sigma2, 0.0)
+    A_cc = jnp.einsum("k,kij->ij", weight, info)
+    b_c = jnp.einsum("k,ki->i", weight, vec)
+    state = _information_update(state, A_cc, b_c)
+    # log det over the 2M - 3 observed dimensions: drop the unobserved slots' sigma2 eigenvalues
+    logdet = logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
+    return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof,
+                               jnp.where(usable, logdet, 0.0))
+
+
+def _information_update(state: FilterState, A_cc, b_c):
+    """Posterior of the clone-block information ``A_cc``, ``b_c`` and error feedback."""
+    P = state.P
+    n = P.shape[0]
+    P_xc = P[:, IMU_DIM:]
+    G = jnp.eye(n).at[:, IMU_DIM:].add(P_xc @ A_cc)
+    # one solve for both right-hand sides: its LAPACK calls stay one chain (see `linalg`)
+    X = jnp.linalg.solve(G, jnp.concatenate([P, (P_xc @ b_c)[:, None]], axis=1))
+    P_new, dx = X[:, :n], X[:, n]
+    P_new = 0.5 * (P_new + P_new.T)
+    return apply_correction(state._replace(P=P_new), dx)
+
+
+def apply_correction(state: FilterState, dx) -> FilterState:
+    """Feed the estimated error ``dx`` back into the nominal state (estimate minus error)."""
+    nav = state.nav
+    nav = nav._replace(
+        q_nb=quat_normalize(quat_mul(quat_from_rotvec(dx[0:3]), nav.q_nb)),
+        v_n=nav.v_n - dx[VEL],
+        p_n=nav.p_n - dx[POS],
+        bg_b=nav.bg_b + dx[BG],
+        ba_b=nav.ba_b + dx[BA],
+    )
+    c = state.clones
+    d = dx[IMU_DIM:].reshape(-1, CLONE_DIM) * c.valid[:, None]
+    clones = c._replace(
+        q_nc=quat_normalize(quat_mul(quat_from_rotvec(d[:, 0:3]), c.q_nc)),
+        p_nc=c.p_nc - d[:, 3:6],
+    )
+    return state._replace(nav=nav, clones=clones)
+
+
+def zero_velocity_update(state: FilterState, noise) -> FilterState:
+    """Pseudo-measurement ``v_n = 0`` (std ``noise.zupt_sigma_velocity``), Joseph form.
+
+    ``r = 0 - v_est = -dv + n`` since ``v_true = v_est - dv``, so ``H = -I`` on the velocity.
+    """
+    P = state.P
+    H = jnp.zeros((3, P.shape[0])).at[:, VEL].set(-jnp.eye(3))
+    r = -state.nav.v_n
+    R = noise.zupt_sigma_velocity**2 * jnp.eye(3)
+    K = (inv_spd(H @ P @ H.T + R) @ (H @ P)).T
+    I_KH = jnp.eye(P.shape[0]) - K @ H
+    P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
+    return apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)

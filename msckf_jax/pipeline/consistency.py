@@ -1,0 +1,136 @@
+"""Filter consistency on simulated runs: NEES of position and orientation, NIS, and the
+two-sided 95 % chi-square bounds of their Monte-Carlo averages; `batch_monte_carlo` runs the
+Monte-Carlo runs as one vmapped replay."""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from msckf_jax.config import Config
+from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3_log
+from msckf_jax.core.state import ATT, POS, initial_covariance, nav_state
+from msckf_jax.core.update import chi2_quantile
+from msckf_jax.pipeline.online import run_tracks
+from msckf_jax.pipeline.replay import PaddedSequence, ReplayResult, prepare, replay_batch, stack
+from msckf_jax.sim import trajectory
+from msckf_jax.sim.sequence import Simulation, simulate, track_sequence
+
+Z975 = 1.959963984540054  # standard normal 97.5 % quantile
+
+
+class Nees(NamedTuple):
+    """Per-frame NEES of one run (3 degrees of freedom each)."""
+
+    t: np.ndarray  # (Nf,) s
+    position: np.ndarray  # (Nf,)
+    orientation: np.ndarray  # (Nf,)
+
+
+def perturbed_start(sim: Simulation, noise, rng):
+    """Initial estimate: the true first state with an error drawn from the initial covariance
+    (biases start at zero: the simulator draws the true ones from the same prior)."""
+    truth = sim.truth
+    sig = np.sqrt(np.diag(np.asarray(initial_covariance(noise, 0))))
+    dx = rng.normal(size=15) * sig
+    q = quat_mul(quat_from_rotvec(jnp.asarray(-dx[0:3])), jnp.asarray(truth.q_nb[0]))
+    return nav_state(truth.t[0], np.asarray(q), truth.v_n[0] + dx[3:6], truth.p_n[0] + dx[6:9])
+
+
+def nees(p_n, q_nb, P_imu, p_true, q_true):
+    """Position and orientation NEES (3 dof each) of estimates against the truth; any leading
+    shape: ``p_n`` (..., 3) m, ``q_nb`` (..., 4), ``P_imu`` (..., 15, 15)."""
+    dp = np.asarray(p_n) - p_true
+    R_true = np.asarray(quat_to_rot(jnp.asarray(q_true)))
+    R_est = np.asarray(quat_to_rot(jnp.asarray(q_nb)))
+    phi = np.asarray(so3_log(jnp.asarray(R_true @ np.swapaxes(R_est, -1, -2))))
+    P = np.asarray(P_imu)
+
+    def quadratic(e, block):
+        return np.einsum("...i,...ij,...j->...", e, np.linalg.inv(P[..., block, block]), e)
+
+    return quadratic(dp, POS), quadratic(phi, ATT)
+
+
+def run_nees(sim: Simulation, config: Config, rng) -> Nees:
+    """Run the filter on ``sim`` from a perturbed start; NEES against the simulator's truth."""
+    result = run_tracks(track_sequence(sim), config, perturbed_start(sim, config.noise, rng))
+    truth = sim.truth
+    k = np.searchsorted(truth.t, result.t)
+    position, orientation = nees(result.p_n, result.q_nb, result.P_imu, truth.p_n[k],
+                                 truth.q_nb[k])
+    return Nees(result.t - result.t[0], position, orientation)
+
+
+def chi2_bounds(dof, runs: int = 1) -> tuple[float, float]:
+    """Two-sided 95 % interval of the average of ``runs`` independent chi-square(``dof``)
+    values (Wilson-Hilferty)."""
+    total = dof * runs
+    return (float(chi2_quantile(total, -Z975)) / runs, float(chi2_quantile(total, Z975)) / runs)
+
+
+def nis_per_dof(nis, dof) -> tuple[float, float, float]:
+    """Summed NIS over summed degrees of freedom (arrays of per-frame sums, any shape) and its
+    two-sided 95 % chi-square interval (1 expected)."""
+    total = int(np.sum(dof))
+    lo, hi = chi2_bounds(total)
+    return float(np.sum(nis)) / total, lo / total, hi / total
+
+
+class MonteCarlo(NamedTuple):
+    """Consistency of R Monte-Carlo runs of T frames each."""
+
+    position: np.ndarray  # (T,) position NEES averaged over the runs (3 expected)
+    orientation: np.ndarray  # (T,) orientation NEES averaged over the runs (3 expected)
+    nees_bounds: tuple[float, float]  # 95 % interval of one frame's average NEES
+    nis_per_dof: float  # over all runs and frames (1 expected)
+    nis_bounds: tuple[float, float]  # its 95 % interval
+
+
+def monte_carlo(p_n, q_nb, P_imu, p_true, q_true, nis, dof) -> MonteCarlo:
+    """Statistics of stacked runs: estimates ``p_n`` (R, T, 3) m, ``q_nb`` (R, T, 4),
+    ``P_imu`` (R, T, 15, 15), the truth at the same frames, per-frame NIS and dof sums (R, T)."""
+    position, orientation = nees(p_n, q_nb, P_imu, p_true, q_true)
+    value, lo, hi = nis_per_dof(nis, dof)
+    return MonteCarlo(position.mean(0), orientation.mean(0), chi2_bounds(3, position.shape[0]),
+                      value, (lo, hi))
+
+
+class SimulatedBatch(NamedTuple):
+    """R simulated runs of one trajectory, prepared and stacked for `replay_batch`."""
+
+    sims: list  # R `Simulation`s
+    padded: PaddedSequence  # (R, T, ...)
+    nav0: object  # `NavState`, leaves (R, ...): perturbed starts
+
+
+def simulated_batch(config: Config, runs: int, duration_s: float, seed: int = 0):
+    """``runs`` figure-eight flights of ``duration_s`` (s) with independent IMU, pixel noise,
+    biases, maps and starts perturbed from the initial covariance (seeds ``seed`` on)."""
+    traj = trajectory.figure_eight(max(duration_s, 20.0), R_bc=config.camera.R_bc)
+    rng = np.random.default_rng(seed)
+    sims = [simulate(traj, config, seed=seed + r, duration_s=duration_s, prior_biases=True)
+            for r in range(runs)]
+    starts = [perturbed_start(sim, config.noise, rng) for sim in sims]
+    padded = stack([prepare(track_sequence(sim), config, nav) for sim, nav in zip(sims, starts)])
+    return SimulatedBatch(sims, padded, stack(starts))
+
+
+def batch_statistics(batch: SimulatedBatch, out: ReplayResult) -> MonteCarlo:
+    """`monte_carlo` statistics of a `replay_batch` result against the simulators' truth."""
+    k = [np.searchsorted(sim.truth.t, np.asarray(t)) for sim, t in zip(batch.sims,
+                                                                        batch.padded.t)]
+    p_true = np.stack([sim.truth.p_n[i] for sim, i in zip(batch.sims, k)])
+    q_true = np.stack([sim.truth.q_nb[i] for sim, i in zip(batch.sims, k)])
+    return monte_carlo(out.p_n, out.q_nb, out.P_imu, p_true, q_true, out.reports.nis,
+                       out.reports.dof)
+
+
+def batch_monte_carlo(config: Config, runs: int, duration_s: float, seed: int = 0,
+                      noise=None) -> MonteCarlo:
+    """Consistency of ``runs`` simulated flights replayed as one vmapped program with the
+    filter noise ``noise`` (default: the true one, ``config.noise``)."""
+    batch = simulated_batch(config, runs, duration_s, seed)
+    out = replay_batch(config.noise if noise is None else noise, batch.padded, batch.nav0,
+                       config)
+    return batch_statistics(batch, out)

@@ -1,0 +1,192 @@
+"""The filter over a sequence of frames on the host: propagate, observe, update, with
+divergence detection and reset; and the online frontend hand-off (each image tracked with the
+filter's predicted rotation)."""
+
+import enum
+import sys
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from msckf_jax.config import Config, FilterConfig
+from msckf_jax.core.augment import camera_pose
+from msckf_jax.core.camera import camera_from_config
+from msckf_jax.core.filter import make_filter
+from msckf_jax.core.geometry import quat_to_rot
+from msckf_jax.core.state import POS, FilterState, FrameReport, NavState
+from msckf_jax.datasets.sequence import ImuSamples, Sequence
+from msckf_jax.datasets.tracks import TrackSequence
+from msckf_jax.errors import InputError
+from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
+from msckf_jax.pipeline.planning import frame_chunks, frames_by_index, planner_for
+
+
+class RunResult(NamedTuple):
+    """Per-frame output of a run."""
+
+    t: np.ndarray  # (Nf,) s
+    p_n: np.ndarray  # (Nf, 3) m
+    q_nb: np.ndarray  # (Nf, 4)
+    v_n: np.ndarray  # (Nf, 3)
+    P_imu: np.ndarray  # (Nf, 15, 15) covariance of the IMU error state
+    reports: FrameReport  # stacked per frame
+    dropped: int  # due features not used (too short or over capacity)
+    resets: int  # times the filter diverged and was reset
+    wall_s: float  # s, wall time of the loop
+
+
+class Divergence(enum.Enum):
+    """Why the filter diverged; each kind says where the reset restarts from."""
+
+    NON_FINITE = "non-finite state"
+    POSITION_SIGMA = "position std over filter.divergence_max_sigma"
+    ALL_GATED = "frames in a row rejected every feature"
+
+    @property
+    def restart_from_previous_frame(self) -> bool:
+        """Restart from the last frame's estimate (this frame's is unusable), else from this
+        frame's."""
+        return self is Divergence.NON_FINITE
+
+
+class Diverged(NamedTuple):
+    """A divergence and its message."""
+
+    kind: Divergence
+    message: str
+
+
+def divergence(nav: NavState, P_imu, gated_streak: int, fcfg: FilterConfig) -> Diverged | None:
+    """Whether the filter has diverged: a non-finite state, a position std over
+    ``divergence_max_sigma``, or ``divergence_gated_frames`` frames in a row that gated every
+    triangulated feature; None when it has not."""
+    if not all(np.all(np.isfinite(x)) for x in (*nav, P_imu)):
+        return Diverged(Divergence.NON_FINITE, "non-finite state")
+    sigma = float(np.sqrt(np.max(np.diag(P_imu)[POS])))
+    if sigma > fcfg.divergence_max_sigma:
+        return Diverged(Divergence.POSITION_SIGMA,
+                        f"position std {sigma:.1f} m over filter.divergence_max_sigma")
+    if gated_streak >= fcfg.divergence_gated_frames:
+        return Diverged(Divergence.ALL_GATED,
+                        f"{gated_streak} frames in a row rejected every feature")
+    return None
+
+
+def run_tracks(tracks: TrackSequence, config: Config, nav0: NavState, noise=None,
+               progress=None) -> RunResult:
+    """Run the filter from ``nav0`` over the pre-tracked frames at or after ``nav0.t``."""
+    frames = frames_by_index(tracks)
+    return run_frames(tracks.frame_t, tracks.imu(), lambda k, state: frames[k], config, nav0,
+                      noise, progress)
+
+
+def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState, noise=None,
+               progress=None, warn=None) -> RunResult:
+    """The filter from ``nav0`` over the frames at ``frame_t`` (s) at or after ``nav0.t``.
+
+    ``observe(k, state) -> (ids, xy)``: the features of frame ``k``, given the filter state
+    propagated to its time. ``progress(t, nav)`` is called once per frame with its estimate;
+    ``warn(message)`` when the filter diverges and is reset (re-initialized at its last finite
+    estimate with the initial covariance and an empty window).
+    """
+    noise = config.noise if noise is None else noise
+    fcfg = config.filter
+    filt = make_filter(config)
+    state, plans = filt.init(nav0, noise), planner_for(config)
+    first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
+    out_t, out_p, out_q, out_v, out_s, reports = [], [], [], [], [], []
+    dropped, resets, gated_streak, good_nav = 0, 0, 0, jax.device_get(nav0)
+    t_now = float(nav0.t)
+    start = time.perf_counter()
+    for k in range(first, len(frame_t)):
+        t_frame = float(frame_t[k])
+        for chunk in frame_chunks(imu, t_now, t_frame, fcfg.max_imu_per_frame):
+            state = filt.propagate(state, chunk, noise)
+        t_now = t_frame
+        plan, stats = plans.plan(*observe(k, state))
+        dropped += stats.dropped
+        state, report = filt.on_frame(state, plan, noise)
+        nav, P_imu, report = jax.device_get((state.nav, state.P[:15, :15], report))
+        gated_streak = 0 if report.used > 0 else gated_streak + int(report.gated > 0)
+        diverged = divergence(nav, P_imu, gated_streak, fcfg)
+        if diverged is not None:
+            resets += 1
+            good_nav = good_nav if diverged.kind.restart_from_previous_frame else nav
+            (warn or _stderr)(f"filter diverged at frame {k} (t = {t_frame:.3f} s): "
+                              f"{diverged.message}; reset")
+            state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
+            nav, P_imu = jax.device_get((state.nav, state.P[:15, :15]))
+        good_nav = nav
+        out_t.append(t_frame)
+        out_p.append(nav.p_n)
+        out_q.append(nav.q_nb)
+        out_v.append(nav.v_n)
+        out_s.append(P_imu)
+        reports.append(report)
+        if progress is not None:
+            progress(t_frame, nav)
+    wall = time.perf_counter() - start
+    stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
+    return RunResult(np.asarray(out_t), np.asarray(out_p), np.asarray(out_q), np.asarray(out_v),
+                     np.asarray(out_s), stacked, dropped, resets, wall)
+
+
+def _stderr(message: str) -> None:
+    print(f"msckf-jax: warning: {message}", file=sys.stderr)
+
+
+@jax.jit
+def camera_rotation_since_last_clone(state: FilterState, R_bc, p_bc):
+    """``R_cp``: rotation from the latest clone's camera (p) to the camera at the filter's
+    current, propagated pose (c), bias-corrected by the filter; and whether a clone exists."""
+    clones = state.clones
+    last = jnp.argmax(jnp.where(clones.valid, clones.frame, -1))
+    q_nc, _ = camera_pose(state.nav.q_nb, state.nav.p_n, R_bc, p_bc)
+    return quat_to_rot(q_nc).T @ quat_to_rot(clones.q_nc[last]), jnp.any(clones.valid)
+
+
+class OnlineFrontend:
+    """``observe(k, state)`` for `run_frames` over a `Sequence`'s images."""
+
+    def __init__(self, sequence: Sequence, config: Config, tracker: TrackerConfig | None = None):
+        self.frames = iter(sequence.frames())
+        self.tracker = tracker or TrackerConfig(max_features=config.filter.max_features)
+        self.cam = camera_from_config(config.camera)
+        self.resolution = tuple(config.camera.resolution)
+        self.R_bc, self.p_bc = config.camera.R_bc, config.camera.p_bc
+        self.frame_t = sequence.frame_times()
+        self.track_state = None
+        self.seconds = {"read": 0.0, "frontend": 0.0}
+        self.featureless_frames = 0
+
+    def _image(self, k: int) -> np.ndarray:
+        start = time.perf_counter()
+        for frame in self.frames:
+            if frame.t >= self.frame_t[k] - 1e-9:
+                break
+        else:
+            raise InputError(f"image stream ended before frame {k}")
+        w, h = self.resolution
+        if frame.image.shape != (h, w):
+            raise InputError(f"{frame.source}: image is {frame.image.shape[1]}x"
+                             f"{frame.image.shape[0]}, the camera config says {w}x{h}")
+        self.seconds["read"] += time.perf_counter() - start
+        return frame.image
+
+    def __call__(self, k: int, state: FilterState):
+        image = self._image(k)
+        start = time.perf_counter()
+        if self.track_state is None:
+            self.track_state, tracks = initial_state(self.tracker, self.cam, image)
+        else:
+            R_cp, has_clone = jax.device_get(
+                camera_rotation_since_last_clone(state, self.R_bc, self.p_bc))
+            R_cp = R_cp if has_clone else None
+            self.track_state, tracks = track_frame(self.tracker, self.cam, self.track_state,
+                                                   image, R_cp)
+        self.seconds["frontend"] += time.perf_counter() - start
+        self.featureless_frames += int(len(tracks.ids) < 10)
+        return tracks.ids, tracks.xy_n

@@ -1,0 +1,154 @@
+"""Host-side planning of each frame: its IMU chunks, and the track table (feature ids to fixed
+rows) with the frame's update plan.
+
+The plan depends only on the tracks, never on the filter state, so a whole sequence can be
+planned ahead (for `lax.scan` replay) or frame by frame (online). Window slots are a ring:
+frame ``k`` takes slot ``k mod N``; when that slot still holds a clone (the window is full),
+the oldest clone is marginalized first (oldest-first rule), and every feature seen in it is
+used in this frame's update, together with the features whose track ended. A used row is
+cleared; a track that goes on starts afresh in the same row, so each observation is used once.
+"""
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from msckf_jax.config import Config
+from msckf_jax.core.state import FramePlan, ImuChunk
+from msckf_jax.datasets.sequence import ImuSamples
+from msckf_jax.datasets.tracks import TrackSequence
+
+
+class PlanStats(NamedTuple):
+    """Host-side bookkeeping of one frame."""
+
+    candidates: int  # rows due for an update
+    dropped: int  # due rows not used (too short, or over the update capacity)
+    overflow: int  # new tracks not admitted because the table was full
+    disparity_px: float  # median image motion of the features seen in the last frame too
+
+
+def bucket_size(n: int, max_update: int) -> int:
+    """Compiled update size for ``n`` features: 0, 8 or ``max_update``."""
+    return 0 if n == 0 else (8 if n <= 8 else max_update)
+
+
+class TrackPlanner:
+    """Assigns feature ids to table rows and plans each frame's update."""
+
+    def __init__(self, max_features: int, max_clones: int, max_update: int, focal_px: float,
+                 still_disparity_px: float, min_observations: int = 3):
+        self.F, self.N, self.K = max_features, max_clones, max_update
+        self.focal_px, self.still_px = focal_px, still_disparity_px
+        self.min_obs = min_observations
+        self.row_of_id: dict[int, int] = {}
+        self.free = list(range(max_features - 1, -1, -1))
+        self.obs = np.zeros((max_features, max_clones), dtype=bool)
+        self.last_xy: dict[int, np.ndarray] = {}
+        self.slot_used = np.zeros(max_clones, dtype=bool)
+        self.frame = 0
+
+    def plan(self, ids, xy) -> tuple[FramePlan, PlanStats]:
+        """Plan the next frame, whose features are ``ids`` (n,) at ``xy`` (n, 2)."""
+        ids = [int(i) for i in ids]
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        slot = self.frame % self.N
+        current = set(ids)
+        active = [r for r in self.row_of_id.values() if self.obs[r].any()]
+        lost = {r for i, r in self.row_of_id.items() if i not in current}
+        due = set(lost)
+        if self.slot_used[slot]:
+            due |= {r for r in active if self.obs[r, slot]}
+        due = sorted(due, key=lambda r: (-int(self.obs[r].sum()), r))
+        usable = [r for r in due if self.obs[r].sum() >= self.min_obs][: self.K]
+        K = bucket_size(len(usable), self.K)
+        rows = np.zeros(K, dtype=np.int32)
+        rows[: len(usable)] = usable
+        valid = np.arange(K) < len(usable)
+        clear = np.zeros(self.F, dtype=bool)
+        clear[list(due)] = True
+        # bookkeeping mirrors the device: clear, marginalize the slot, record this frame
+        self.obs[clear] = False
+        self.obs[:, slot] = False
+        for i, r in [(i, r) for i, r in self.row_of_id.items() if i not in current]:
+            del self.row_of_id[i]
+            self.free.append(r)
+        seen = np.zeros(self.F, dtype=bool)
+        frame_xy = np.zeros((self.F, 2))
+        overflow = 0
+        moved = [np.linalg.norm(p - self.last_xy[i]) * self.focal_px
+                 for i, p in zip(ids, xy) if i in self.last_xy]
+        self.last_xy = dict(zip(ids, xy))
+        for i, p in zip(ids, xy):
+            r = self.row_of_id.get(i)
+            if r is None:
+                if not self.free:
+                    overflow += 1
+                    continue
+                r = self.row_of_id[i] = self.free.pop()
+            seen[r], frame_xy[r] = True, p
+        self.obs[:, slot] = seen
+        self.slot_used[slot] = True
+        disparity = float(np.median(moved)) if len(moved) >= 5 else np.inf
+        plan = FramePlan(
+            slot=np.int32(slot), frame=np.int32(self.frame), xy=frame_xy, seen=seen,
+            update_rows=rows, update_valid=valid, clear=clear,
+            still=np.bool_(disparity < self.still_px),
+        )
+        self.frame += 1
+        return plan, PlanStats(len(due), len(due) - len(usable), overflow, disparity)
+
+
+def planner_for(config: Config) -> TrackPlanner:
+    """A fresh `TrackPlanner` with the capacities and ZUPT threshold of ``config``."""
+    fcfg = config.filter
+    fu, fv = config.camera.intrinsics[:2]
+    return TrackPlanner(fcfg.max_features, fcfg.max_clones, fcfg.max_update_features,
+                        0.5 * (fu + fv), fcfg.zupt_max_disparity_px)
+
+
+def frames_by_index(tracks: TrackSequence):
+    """(ids, xy) of each frame."""
+    order = np.argsort(tracks.obs_frame, kind="stable")
+    bounds = np.searchsorted(tracks.obs_frame[order], np.arange(len(tracks.frame_t) + 1))
+    return [(tracks.obs_id[order[a:b]], tracks.obs_xy[order[a:b]])
+            for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int) -> list[ImuChunk]:
+    """Host side: the intervals from ``t0`` to ``t1`` (s) cut at the IMU sample times.
+
+    Each interval carries the mean of the linearly interpolated measurements at its ends
+    (trapezoid). Samples may have any spacing; ``t_imu`` must be increasing and cover
+    ``[t0, t1]``. Returns chunks of at most ``capacity`` intervals, padded with ``dt = 0``.
+    """
+    t_imu = np.asarray(t_imu, dtype=np.float64)
+    if t1 < t0:
+        raise ValueError(f"imu_chunks: t1 = {t1} precedes t0 = {t0}")
+    if t_imu.size == 0 or t0 < t_imu[0] - 1e-9 or t1 > t_imu[-1] + 1e-9:
+        raise ValueError(f"imu_chunks: IMU samples do not cover [{t0:.6f}, {t1:.6f}] s")
+    inner = t_imu[(t_imu > t0) & (t_imu < t1)]
+    knots = np.concatenate([[t0], inner, [t1]])
+    meas = np.concatenate([np.asarray(gyro_b, float), np.asarray(accel_b, float)], axis=1)
+    at_knots = np.stack([np.interp(knots, t_imu, meas[:, j]) for j in range(6)], axis=1)
+    dt = np.diff(knots)
+    mean = 0.5 * (at_knots[1:] + at_knots[:-1])
+    keep = dt > 0
+    dt, mean = dt[keep], mean[keep]
+    chunks = []
+    for start in range(0, max(len(dt), 1), capacity):
+        d = np.zeros(capacity)
+        m = np.zeros((capacity, 6))
+        part = slice(start, start + capacity)
+        n = len(dt[part])
+        d[:n], m[:n] = dt[part], mean[part]
+        chunks.append(ImuChunk(jnp.asarray(d), jnp.asarray(m[:, :3]), jnp.asarray(m[:, 3:])))
+    return chunks
+
+
+def frame_chunks(imu: ImuSamples, t0: float, t1: float, capacity: int) -> list[ImuChunk]:
+    """`imu_chunks` of the samples around ``[t0, t1]`` (s): the IMU from one frame to the next."""
+    lo = max(int(np.searchsorted(imu.t, t0)) - 1, 0)
+    hi = int(np.searchsorted(imu.t, t1)) + 1
+    return imu_chunks(imu.t[lo:hi], imu.gyro_b[lo:hi], imu.accel_b[lo:hi], t0, t1, capacity)

@@ -1,0 +1,189 @@
+"""Compiled replay: a pre-tracked sequence padded to fixed shapes and filtered in one `lax.scan`.
+
+`prepare` (host side) cuts the IMU into one chunk per frame, as wide as the busiest frame
+needs (at most ``filter.max_imu_per_frame`` intervals), and plans every frame's update with
+`TrackPlanner`, padding the update rows to ``filter.max_update_features`` (padded rows are
+invalid, hence masked, so the numbers equal the bucketed step-by-step filter of
+`online.run_tracks`). `replay` runs propagate + on_frame over all frames in one compiled
+program (one compilation per sequence shape); its scan body is rematerialized
+(`jax.checkpoint`) so that a gradient stores only the per-frame filter state. Unlike
+`online.run_frames` there is no divergence detection or reset: a diverged replay stays
+diverged (non-finite or huge covariance), which a loss sees.
+"""
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from msckf_jax.config import Config
+from msckf_jax.core.filter import Filter, make_filter
+from msckf_jax.core.state import IMU_DIM, FramePlan, FrameReport, ImuChunk, NavState
+from msckf_jax.datasets.sequence import ImuSamples
+from msckf_jax.datasets.tracks import TrackSequence
+from msckf_jax.pipeline.planning import bucket_size, frame_chunks, frames_by_index, planner_for
+
+
+class PaddedSequence(NamedTuple):
+    """A whole sequence as stacked device arrays, ``T`` frames (leading axis)."""
+
+    t: jnp.ndarray  # (T,) s, frame times
+    imu: ImuChunk  # (T, C) IMU intervals from the previous frame (or the start) to each
+    plan: FramePlan  # (T, ...) each frame's plan, update rows padded to K
+
+
+class ReplayResult(NamedTuple):
+    """Per-frame filter output of a replay (after each frame's update)."""
+
+    p_n: jnp.ndarray  # (T, 3) m
+    q_nb: jnp.ndarray  # (T, 4) body -> nav
+    v_n: jnp.ndarray  # (T, 3) m/s
+    P_imu: jnp.ndarray  # (T, 15, 15) covariance of the IMU error state (its diagonal: variances)
+    reports: FrameReport  # (T,) each
+
+
+def slice_tracks(tracks: TrackSequence, t0: float, t1: float) -> TrackSequence:
+    """The frames with times in ``[t0, t1]`` (s), re-indexed from 0, and the IMU samples that
+    cover them (one sample either side)."""
+    keep = np.flatnonzero((tracks.frame_t >= t0) & (tracks.frame_t <= t1))
+    if keep.size == 0:
+        raise ValueError(f"slice_tracks: no frame in [{t0}, {t1}] s")
+    obs = (tracks.obs_frame >= keep[0]) & (tracks.obs_frame <= keep[-1])
+    lo = max(int(np.searchsorted(tracks.imu_t, t0, side="right")) - 1, 0)
+    hi = int(np.searchsorted(tracks.imu_t, t1, side="left")) + 1
+    imu = slice(lo, hi)
+    return TrackSequence(tracks.imu_t[imu], tracks.gyro_b[imu], tracks.accel_b[imu],
+                         tracks.frame_t[keep], tracks.obs_frame[obs] - keep[0],
+                         tracks.obs_id[obs], tracks.obs_xy[obs], dict(tracks.meta))
+
+
+def frame_chunk(imu: ImuSamples, t0: float, t1: float, capacity: int) -> ImuChunk:
+    """The IMU intervals from ``t0`` to ``t1`` (s) as one chunk of ``capacity`` intervals;
+    ValueError when they need more (raise ``filter.max_imu_per_frame`` in the config)."""
+    chunks = frame_chunks(imu, t0, t1, capacity)
+    if len(chunks) > 1:
+        raise ValueError(
+            f"the IMU intervals from {t0:.6f} s to {t1:.6f} s do not fit in one chunk of "
+            f"filter.max_imu_per_frame = {capacity}; raise filter.max_imu_per_frame in the "
+            "configuration YAML")
+    return chunks[0]
+
+
+def pad_plan(plan: FramePlan, K: int) -> FramePlan:
+    """``plan`` with its bucketed update rows padded to ``K`` (padded rows are invalid)."""
+    n = plan.update_rows.shape[0]
+    rows = np.zeros(K, dtype=np.int32)
+    rows[:n] = plan.update_rows
+    valid = np.zeros(K, dtype=bool)
+    valid[:n] = plan.update_valid
+    return plan._replace(update_rows=rows, update_valid=valid)
+
+
+def prepare(tracks: TrackSequence, config: Config, nav0: NavState,
+            imu_capacity: int | None = None) -> PaddedSequence:
+    """Host side: the frames at or after ``nav0.t`` as a `PaddedSequence` (the same chunks and
+    plans as `online.run_tracks`). Each frame's chunk has ``imu_capacity`` intervals (at
+    most ``filter.max_imu_per_frame``; default: as many as the busiest frame needs). Padding
+    intervals (``dt = 0``) are exact identities, so the width changes no number."""
+    fcfg = config.filter
+    frames = frames_by_index(tracks)
+    imu = tracks.imu()
+    planner = planner_for(config)
+    first = int(np.searchsorted(tracks.frame_t, float(nav0.t) - 1e-9))
+    t_prev = float(nav0.t)
+    chunks, plans = [], []
+    for k in range(first, len(tracks.frame_t)):
+        t_frame = float(tracks.frame_t[k])
+        chunks.append(frame_chunk(imu, t_prev, t_frame, fcfg.max_imu_per_frame))
+        plans.append(pad_plan(planner.plan(*frames[k])[0], fcfg.max_update_features))
+        t_prev = t_frame
+    if imu_capacity is None:
+        imu_capacity = max(int(np.count_nonzero(np.asarray(c.dt))) for c in chunks) or 1
+    chunks = [ImuChunk(*(x[:imu_capacity] for x in c)) for c in chunks]
+    return PaddedSequence(jnp.asarray(tracks.frame_t[first:]), stack(chunks), stack(plans))
+
+
+def stack(trees):
+    """Pytrees of identical structure and shapes stacked on a new leading axis (device arrays);
+    ValueError naming the shapes when they differ."""
+    shapes = {tuple(np.shape(x) for x in jax.tree_util.tree_leaves(t)) for t in trees}
+    if len(shapes) > 1:
+        raise ValueError(f"stack: the pytrees differ in shape: {sorted(shapes)[:2]}")
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *trees)
+
+
+def replay(noise, padded: PaddedSequence, nav0: NavState, config: Config) -> ReplayResult:
+    """The filter from ``nav0`` over ``padded`` in one compiled scan; ``noise``: `NoiseParams`
+    (differentiable)."""
+    return replay_program(config)(noise, padded, nav0)
+
+
+def replay_program(config: Config, bucketed: bool = True):
+    """The jitted ``(noise, padded, nav0) -> ReplayResult`` for the static settings of
+    ``config``; cached, and compiled once per sequence shape. ``bucketed``: each frame runs the
+    update size of the step-by-step filter (`bucketed_on_frame`); else always all K rows (the
+    same numbers up to rounding; what a `vmap` runs cheapest, as it would run every bucket)."""
+    return _replay_program(make_filter(config), config.filter.max_update_features, bucketed)
+
+
+def bucketed_on_frame(filt: Filter, K: int):
+    """``on_frame`` on a plan padded to ``K`` rows that runs the update size `bucket_size`
+    picks (0, 8 or K rows, via `lax.switch`): the step-by-step filter's code path, at its cost.
+    Under `vmap` every branch runs."""
+    sizes = sorted({bucket_size(n, K) for n in (0, min(8, K), K)})
+
+    def branch(size):
+        def on_frame(state, plan, noise):
+            plan = plan._replace(update_rows=plan.update_rows[:size],
+                                 update_valid=plan.update_valid[:size])
+            return filt.on_frame(state, plan, noise)
+        return on_frame
+
+    def on_frame(state, plan: FramePlan, noise):
+        n = jnp.sum(plan.update_valid)
+        index = jnp.searchsorted(jnp.asarray(sizes), n)  # the smallest size >= n
+        return jax.lax.switch(index, [branch(size) for size in sizes], state, plan, noise)
+
+    return on_frame
+
+
+@functools.lru_cache(maxsize=8)
+def _replay_program(filt: Filter, K: int, bucketed: bool):
+    on_frame = bucketed_on_frame(filt, K) if bucketed else filt.on_frame
+
+    def run(noise, padded: PaddedSequence, nav0: NavState) -> ReplayResult:
+        @jax.checkpoint
+        def body(state, frame):
+            chunk, plan = frame
+            state = filt.propagate(state, chunk, noise)
+            state, report = on_frame(state, plan, noise)
+            nav = state.nav
+            return state, ReplayResult(nav.p_n, nav.q_nb, nav.v_n,
+                                       state.P[:IMU_DIM, :IMU_DIM], report)
+
+        _, out = jax.lax.scan(body, filt.init(nav0, noise), (padded.imu, padded.plan))
+        return out
+
+    return jax.jit(run)
+
+
+def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
+                 runs: bool = True, params: bool = False) -> ReplayResult:
+    """`replay` vmapped over Monte-Carlo runs (``padded`` and ``nav0`` stacked with `stack`,
+    leading axis R) and/or parameter sets (``noise`` with leaf shape (S,)); the result's leading
+    axes are (S, R) in that order where batched."""
+    program = _batch_program(make_filter(config), config.filter.max_update_features, runs,
+                             params)
+    return program(noise, padded, nav0)
+
+
+@functools.lru_cache(maxsize=8)
+def _batch_program(filt: Filter, K: int, runs: bool, params: bool):
+    fn = _replay_program(filt, K, False)
+    if runs:
+        fn = jax.vmap(fn, in_axes=(None, 0, 0))
+    if params:
+        fn = jax.vmap(fn, in_axes=(0, None, None))
+    return jax.jit(fn)

@@ -1,0 +1,138 @@
+"""Whole runs with their files: the filter online over images (`run_dataset`: an EuRoC ASL
+folder or a bag, frontend and backend in step) or over pre-tracked features (`replay_tracks`).
+
+Each writes ``DIR/trajectory.txt`` (TUM, flushed frame by frame, so it survives an error or
+Ctrl-C) and ``DIR/metrics.json``, and returns a `Run` (the metrics, the per-frame result and
+the ground truth, for plots). Bad input raises `InputError`, `ConfigError` or `NotStillError`
+with a message that names the file.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+from tqdm import tqdm
+
+from msckf_jax.config import Config, default_config_path, load_config
+from msckf_jax.datasets.bags import BagSequence
+from msckf_jax.datasets.euroc import EurocSequence
+from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth, poses
+from msckf_jax.datasets.sequence import ImuSamples, Sequence, check_imu
+from msckf_jax.datasets.tracks import load_tracks
+from msckf_jax.datasets.tum import TumWriter
+from msckf_jax.errors import InputError
+from msckf_jax.pipeline.evaluation import ate_rmse
+from msckf_jax.pipeline.initialization import start_state
+from msckf_jax.pipeline.online import OnlineFrontend, RunResult, run_frames
+from msckf_jax.pipeline.planning import frames_by_index
+
+
+class Run(NamedTuple):
+    """The outcome of a run."""
+
+    metrics: dict  # as written to metrics.json
+    result: RunResult  # per frame
+    gt: GroundTruth | None  # the ground truth used, if any
+
+
+def execute(config: Config, imu: ImuSamples, frame_t, observe, gt, gt_source, init: str,
+            out_dir, show_progress: bool = True) -> Run:
+    """The filter over ``frame_t`` with ``observe`` (see `run_frames`), a TUM trajectory
+    written as it goes, a progress bar and the run's metrics (ATE when ``gt`` is given)."""
+    nav0 = start_state(init, imu, float(frame_t[0]), gt, gt_source, config)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    n_frames = int(np.sum(frame_t >= float(nav0.t) - 1e-9))
+    writer = TumWriter(out / "trajectory.txt")
+    started = time.perf_counter()
+    with tqdm(total=n_frames, unit="frame", disable=not show_progress, file=sys.stderr) as bar:
+        def progress(t, nav):
+            writer.append(t, nav.p_n, nav.q_nb)
+            bar.update()
+            if bar.n % 20 == 0:
+                elapsed = time.perf_counter() - started
+                bar.set_postfix(realtime=f"{(t - float(nav0.t)) / elapsed:.1f}x")
+
+        try:
+            result = run_frames(frame_t, imu, observe, config, nav0, progress=progress)
+        finally:
+            writer.close()
+    r = result.reports
+    metrics = {
+        "frames": len(result.t),
+        "wall_time_s": round(result.wall_s, 3),
+        "realtime_factor": round(float(result.t[-1] - result.t[0]) / result.wall_s, 2),
+        "frames_without_update": int(np.sum(r.used == 0)),
+        "features_used": int(r.used.sum()),
+        "features_gated": int(r.gated.sum()),
+        "features_failed_triangulation": int(r.failed.sum()),
+        "features_dropped": int(result.dropped),
+        "zero_velocity_frames": int(r.still.sum()),
+        "divergence_resets": int(result.resets),
+        "mean_nis_per_dof": float(r.nis.sum() / max(int(r.dof.sum()), 1)),
+        "init": init,
+    }
+    if gt is not None:
+        metrics["ate_rmse_m"] = round(ate_rmse(poses(result.t, result.p_n, result.q_nb), gt), 4)
+    return Run(metrics, result, gt)
+
+
+def write_metrics(run: Run, out_dir) -> Run:
+    """``run`` after writing its metrics to ``DIR/metrics.json``."""
+    (Path(out_dir) / "metrics.json").write_text(json.dumps(run.metrics, indent=2) + "\n")
+    return run
+
+
+def replay_tracks(tracks_path, config_path=None, gt_path=None, init="gt", out_dir="out",
+                  show_progress=True) -> Run:
+    """The backend over a feature-track file; writes trajectory.txt, metrics.json."""
+    config = load_config(config_path or default_config_path())
+    tracks = load_tracks(tracks_path)
+    imu = check_imu(tracks.imu(), str(tracks_path), config.imu.max_gap_s)
+    gt = load_groundtruth(gt_path) if gt_path else None
+    frames = frames_by_index(tracks)
+    run = execute(config, imu, tracks.frame_t, lambda k, state: frames[k], gt, gt_path, init,
+                  out_dir, show_progress)
+    return write_metrics(run, out_dir)
+
+
+def open_sequence(path, config: Config) -> Sequence:
+    """An EuRoC ASL folder, a ROS1 ``.bag`` file or a ROS2 bag folder."""
+    path = Path(path)
+    if path.is_file() or (path / "metadata.yaml").is_file():
+        return BagSequence(path, config.topics)
+    return EurocSequence(path)
+
+
+def run_dataset(dataset, config_path=None, gt_path=None, init="static", out_dir="out",
+                show_progress=True) -> Run:
+    """Frontend and backend online over an ASL folder or a bag; writes trajectory.txt and
+    metrics.json (with the time split between reading, frontend and backend)."""
+    config = load_config(config_path or default_config_path())
+    sequence = open_sequence(dataset, config)
+    imu = check_imu(sequence.imu(), sequence.source, config.imu.max_gap_s)
+    gt = load_groundtruth(gt_path) if gt_path else sequence.groundtruth()
+    frame_t = sequence.frame_times()
+    if np.any(np.diff(frame_t) <= 0):
+        k = int(np.argmax(np.diff(frame_t) <= 0)) + 1
+        raise InputError(f"{sequence.source}: image timestamps not increasing at image {k}")
+    gaps = np.diff(frame_t) > 1.5 * np.median(np.diff(frame_t))
+    if gaps.any():
+        print(f"msckf-jax: warning: {sequence.source}: {int(gaps.sum())} gaps in the image "
+              f"stream (dropped frames), first after t = {frame_t[np.argmax(gaps)]:.3f} s; "
+              "the filter propagates across them", file=sys.stderr)
+    frontend = OnlineFrontend(sequence, config)
+    start = time.perf_counter()
+    run = execute(config, imu, frame_t, frontend, gt, gt_path or sequence.source, init, out_dir,
+                  show_progress)
+    total = time.perf_counter() - start
+    run.metrics["seconds"] = {
+        "reading": round(frontend.seconds["read"], 3),
+        "frontend": round(frontend.seconds["frontend"], 3),
+        "backend": round(total - frontend.seconds["read"] - frontend.seconds["frontend"], 3),
+    }
+    run.metrics["featureless_frames"] = frontend.featureless_frames
+    return write_metrics(run, out_dir)

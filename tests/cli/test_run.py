@@ -1,0 +1,162 @@
+"""``msckf-jax run`` on real EuRoC images (ASL folder and ROS1 bag) and on bad input."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from msckf_jax import cli
+from msckf_jax.config import config_to_dict, load_config
+from msckf_jax.core.state import nav_state
+from msckf_jax.datasets import shipped
+from msckf_jax.datasets.bags import write_ros1_bag
+from msckf_jax.datasets.euroc import EurocSequence
+from msckf_jax.pipeline.online import Divergence, divergence
+
+MICRO = shipped("euroc_v1_01_micro")
+
+
+@pytest.fixture()
+def asl(tmp_path):
+    """A writable copy of the shipped real EuRoC excerpt (12 still frames, 4.4 s of IMU)."""
+    root = tmp_path / "asl"
+    shutil.copytree(MICRO, root)
+    return root
+
+
+def _run(dataset, out, *extra):
+    return cli.main(["run", str(dataset), "--out", str(out), *extra])
+
+
+def _imu_rows(root):
+    path = root / "mav0" / "imu0" / "data.csv"
+    lines = path.read_text().splitlines()
+    return path, lines[0], lines[1:]
+
+
+def test_run_asl_and_bag_agree(asl, tmp_path, config, capsys):
+    assert _run(asl, tmp_path / "a") == 0
+    bag = write_ros1_bag(tmp_path / "micro.bag", EurocSequence(asl), config.topics)
+    assert _run(bag, tmp_path / "b") == 0
+    a = np.loadtxt(tmp_path / "a" / "trajectory.txt")
+    b = np.loadtxt(tmp_path / "b" / "trajectory.txt")
+    assert a.shape == b.shape and len(a) >= 5
+    assert np.allclose(a, b, atol=1e-9)
+    assert np.all(np.isfinite(a))
+    # a still camera stays put (static start, zero-velocity updates)
+    assert np.linalg.norm(a[:, 1:4] - a[0, 1:4], axis=1).max() < 0.02
+    metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert set(metrics["seconds"]) == {"reading", "frontend", "backend"}
+    assert (tmp_path / "a" / "trajectory.png").stat().st_size > 10_000
+    assert "trajectory.png" in capsys.readouterr().out
+
+
+def _expect_error(capsys, rc, *fragments):
+    err = capsys.readouterr().err
+    assert rc == 2
+    errors = [line for line in err.splitlines() if line.startswith("msckf-jax: error:")]
+    assert len(errors) == 1 and "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in errors[0]
+
+
+def test_missing_mav0(tmp_path, capsys):
+    _expect_error(capsys, _run(tmp_path, tmp_path / "o"), str(tmp_path), "no mav0/")
+
+
+def test_missing_camera_index(asl, tmp_path, capsys):
+    (asl / "mav0" / "cam0" / "data.csv").unlink()
+    _expect_error(capsys, _run(asl, tmp_path / "o"), "cam0/data.csv: no such file")
+
+
+def test_missing_bag_topic(asl, tmp_path, config, capsys):
+    bag = write_ros1_bag(tmp_path / "micro.bag", EurocSequence(asl), config.topics)
+    data = config_to_dict(config)
+    data["topics"]["image"] = "/cam1/image_raw"
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    _expect_error(capsys, _run(bag, tmp_path / "o", "--config", str(cfg)), "/cam1/image_raw",
+                  "/cam0/image_raw")
+
+
+def test_wrong_image_size(asl, tmp_path, config, capsys):
+    data = config_to_dict(config)
+    data["camera"]["resolution"] = [640, 480]
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    assert load_config(cfg).camera.resolution == (640, 480)
+    _expect_error(capsys, _run(asl, tmp_path / "o", "--config", str(cfg)), ".png: image is 752x480",
+                  "640x480")
+
+
+@pytest.mark.parametrize("edit,fragment", [
+    (lambda rows: rows.__setitem__(100, rows[100].replace(rows[100].split(",")[4], "nan", 1)),
+     "IMU sample 100"),
+    (lambda rows: rows.__setitem__(50, rows[49]), "IMU timestamp duplicated at sample 50"),
+    (lambda rows: rows.__setitem__(60, rows[70]), "IMU timestamp out of order"),
+    (lambda rows: rows.__delitem__(slice(300, 340)), "IMU gap of 0.205 s"),
+])
+def test_bad_imu(asl, tmp_path, capsys, edit, fragment):
+    path, header, rows = _imu_rows(asl)
+    edit(rows)
+    path.write_text("\n".join([header, *rows]) + "\n")
+    _expect_error(capsys, _run(asl, tmp_path / "o"), str(asl), fragment)
+
+
+def test_dropped_and_black_frames_coast(asl, tmp_path, capsys):
+    """Frames missing from the index, and black frames: the filter coasts, no NaN."""
+    index = asl / "mav0" / "cam0" / "data.csv"
+    lines = index.read_text().splitlines()
+    index.write_text("\n".join(lines[:8] + lines[9:]) + "\n")  # drop one frame
+    for line in lines[-3:]:
+        name = line.split(",")[1]
+        cv2.imwrite(str(asl / "mav0" / "cam0" / "data" / name), np.zeros((480, 752), np.uint8))
+    assert _run(asl, tmp_path / "o") == 0
+    assert "dropped frames" in capsys.readouterr().err
+    traj = np.loadtxt(tmp_path / "o" / "trajectory.txt")
+    metrics = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert np.all(np.isfinite(traj))
+    assert metrics["featureless_frames"] == 3
+    assert len(traj) == metrics["frames"]
+
+
+def test_unreadable_image_mid_run_keeps_trajectory(asl, tmp_path, capsys):
+    """An error part-way names the file; the poses before it are already on disk."""
+    lines = (asl / "mav0" / "cam0" / "data.csv").read_text().splitlines()
+    broken = asl / "mav0" / "cam0" / "data" / lines[-2].split(",")[1]
+    broken.write_bytes(broken.read_bytes()[:200])
+    _expect_error(capsys, _run(asl, tmp_path / "o"), str(broken))
+    traj = np.loadtxt(tmp_path / "o" / "trajectory.txt")
+    assert len(traj) >= 4 and np.all(np.isfinite(traj))
+
+
+def test_not_still_for_static_init(asl, tmp_path, capsys):
+    path, header, rows = _imu_rows(asl)
+    rng = np.random.default_rng(0)
+    shaken = []
+    for row in rows:
+        v = row.split(",")
+        v[1:4] = [f"{float(x) + rng.normal() * 0.5}" for x in v[1:4]]
+        shaken.append(",".join(v))
+    path.write_text("\n".join([header, *shaken]) + "\n")
+    _expect_error(capsys, _run(asl, tmp_path / "o"), "not still")
+
+
+def test_divergence_detection(config):
+    fcfg = config.filter
+    nav = nav_state(0.0, [1.0, 0, 0, 0], [0, 0, 0], [0, 0, 0])
+    P = np.eye(15) * 1e-4
+    assert divergence(nav, P, 0, fcfg) is None
+    nan = divergence(nav._replace(p_n=np.array([np.nan, 0, 0])), P, 0, fcfg)
+    assert nan == (Divergence.NON_FINITE, "non-finite state")
+    assert nan.kind.restart_from_previous_frame
+    P_big = P.copy()
+    P_big[6, 6] = (2 * fcfg.divergence_max_sigma) ** 2
+    big = divergence(nav, P_big, 0, fcfg)
+    assert big.kind is Divergence.POSITION_SIGMA and "position std" in big.message
+    assert not big.kind.restart_from_previous_frame
+    gated = divergence(nav, P, fcfg.divergence_gated_frames, fcfg)
+    assert gated.kind is Divergence.ALL_GATED and "rejected every feature" in gated.message

@@ -1,0 +1,30 @@
+"""The EuRoC ASL reader on the shipped real V1_01 excerpt (12 frames, still camera)."""
+
+import numpy as np
+import pytest
+
+from msckf_jax.datasets import shipped
+from msckf_jax.datasets.euroc import iter_images, read_image, read_imu
+from msckf_jax.errors import InputError
+
+DATASET = shipped("euroc_v1_01_micro")
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return [image for _, image in iter_images(DATASET)]
+
+
+def test_reader_streams_the_shipped_frames(frames):
+    assert len(frames) == 12
+    assert all(f.shape == (480, 752) and f.dtype == np.uint8 for f in frames)
+    t_ns, gyro_b, accel_b = read_imu(DATASET)
+    assert len(t_ns) == 881 and np.all(np.diff(t_ns) > 0)
+    assert 9.5 < np.median(np.linalg.norm(accel_b, axis=1)) < 10.1  # still: gravity only
+
+
+def test_reader_errors_name_the_missing_file(tmp_path):
+    with pytest.raises(InputError, match="cam0/data.csv"):
+        next(iter_images(tmp_path))
+    with pytest.raises(InputError, match="nothere.png"):
+        read_image(tmp_path / "nothere.png")

@@ -1,0 +1,41 @@
+"""Test aids shared across the suite: Jacobians against autodiff, compilation counts, estimates
+made from ground truth by a known transform."""
+
+import jax
+import numpy as np
+
+from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, so3_exp
+from msckf_jax.datasets.groundtruth import GroundTruth
+
+N_POSES = 601  # 30 s at 20 Hz, as a run of the shipped tracks
+
+
+def assert_jacobian(analytic, fn, x, atol: float, relative: bool = False) -> np.ndarray:
+    """Hold ``analytic`` against ``jax.jacfwd(fn)(x)`` (float64): the largest absolute
+    difference at most ``atol`` (times ``max(1, max |J|)`` when ``relative``). Returns the
+    autodiff Jacobian, so a caller can also show that a wrong variant is caught."""
+    autodiff = np.asarray(jax.jacfwd(fn)(x))
+    analytic = np.asarray(analytic)
+    assert analytic.shape == autodiff.shape, (analytic.shape, autodiff.shape)
+    assert autodiff.dtype == np.float64
+    scale = max(1.0, float(np.abs(autodiff).max())) if relative else 1.0
+    error = float(np.abs(analytic - autodiff).max())
+    assert error <= atol * scale, f"Jacobian off by {error:.3g} (tolerance {atol * scale:.3g})"
+    return autodiff
+
+
+def compiled_variants(jitted) -> int:
+    """How many programs a `jax.jit` function has compiled so far (one per input signature)."""
+    return jitted._cache_size()
+
+
+def moved(gt: GroundTruth, rotvec, shift, noise_m=0.0, seed=0) -> GroundTruth:
+    """The first `N_POSES` ground-truth poses, left-multiplied by (exp(rotvec), shift) (rad, m),
+    with zero-mean Gaussian position noise of ``noise_m`` (m) per axis."""
+    rotvec = np.asarray(rotvec, float)
+    R = np.asarray(so3_exp(rotvec))
+    q = np.asarray(quat_mul(np.asarray(quat_from_rotvec(rotvec))[None], gt.q_nb[:N_POSES]))
+    noise = np.random.default_rng(seed).normal(0.0, noise_m, (N_POSES, 3))
+    p = gt.p_n[:N_POSES] @ R.T + np.asarray(shift) + (noise - noise.mean(axis=0))
+    nan3 = np.full((N_POSES, 3), np.nan)
+    return GroundTruth(gt.t[:N_POSES], p, q, nan3, nan3, nan3)
