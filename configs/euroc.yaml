@@ -26,12 +26,15 @@ filter:
   max_clones: 20
   max_features: 200
   max_imu_per_frame: 32
-  max_update_features: 40
+  max_update_features: 128  # K: updates run 8, 16, 32, 64 or 128 rows, as the count needs
   gn_iterations: 8
   min_depth: 0.2            # m
   max_depth: 60.0           # m
-  min_parallax_deg: 1.0     # deg
-  zupt_max_disparity_px: 0.5
+  min_parallax_deg: 0.3     # deg; low-parallax features still constrain the rotation
+  max_reprojection_px: 10.0 # px, of any observation of a triangulated feature
+  zupt_max_disparity_px: 0.5   # px; a still frame needs this image motion at most, and
+  zupt_window_s: 0.2           # s   the IMU means over this window at rest (chi-square test,
+  zupt_noise_multiplier: 20.0  #     noise densities x this; rotor vibration needs ~20)
   divergence_max_sigma: 50.0   # m
   divergence_gated_frames: 20
 noise:

@@ -113,7 +113,10 @@ class FilterConfig:
     min_depth: float  # m, nearest accepted feature depth in any observing camera
     max_depth: float  # m, farthest accepted feature depth
     min_parallax_deg: float  # deg, smallest accepted angle between two observing rays
-    zupt_max_disparity_px: float  # px, median feature motion below which a frame is still
+    max_reprojection_px: float  # px, largest reprojection error of a triangulated observation
+    zupt_max_disparity_px: float  # px, median feature motion below which a frame may be still
+    zupt_window_s: float  # s, IMU samples before a frame that the zero-motion test averages
+    zupt_noise_multiplier: float  # IMU noise densities times this in the zero-motion test
     divergence_max_sigma: float  # m, position std beyond which the filter has diverged
     divergence_gated_frames: int  # frames in a row with every candidate gated: diverged
 

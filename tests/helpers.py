@@ -39,3 +39,16 @@ def moved(gt: GroundTruth, rotvec, shift, noise_m=0.0, seed=0) -> GroundTruth:
     p = gt.p_n[:N_POSES] @ R.T + np.asarray(shift) + (noise - noise.mean(axis=0))
     nan3 = np.full((N_POSES, 3), np.nan)
     return GroundTruth(gt.t[:N_POSES], p, q, nan3, nan3, nan3)
+
+
+def null_space_rows(blocks):
+    """Textbook null-space projection of one feature: ``V`` from a complete QR of ``H_f``
+    (2N x 3), then ``H0 = V^T H_x`` (2N - 3 x 6N, clone columns) and ``r0 = V^T r``."""
+    N = blocks.r.shape[0]
+    H_f = np.asarray(blocks.H_f).reshape(2 * N, 3)
+    H_x = np.zeros((2 * N, 6 * N))
+    for i in range(N):
+        H_x[2 * i:2 * i + 2, 6 * i:6 * i + 6] = blocks.H_c[i]
+    Q, _ = np.linalg.qr(H_f, mode="complete")
+    V = Q[:, 3:]
+    return V.T @ H_x, V.T @ np.asarray(blocks.r).reshape(2 * N)

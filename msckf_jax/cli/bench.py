@@ -110,7 +110,8 @@ def _plan(slot, frame, F, n_update):
         slot=jnp.int32(slot), frame=jnp.int32(frame), xy=jnp.zeros((F, 2)),
         seen=jnp.zeros(F, bool), update_rows=jnp.asarray(rows),
         update_valid=jnp.ones(n_update, bool), clear=jnp.zeros(F, bool).at[rows].set(True),
-        still=jnp.bool_(False))
+        still=jnp.bool_(False), gyro_mean_b=jnp.zeros(3), accel_mean_b=jnp.zeros(3),
+        window_s=jnp.float64(0.0))
 
 
 def bench_replay(config) -> dict:

@@ -11,7 +11,7 @@ from msckf_jax.core import ins
 from msckf_jax.core.augment import augment
 from msckf_jax.core.state import FilterState, FramePlan, FrameReport, NavState, initial_state
 from msckf_jax.core.triangulate import OK
-from msckf_jax.core.update import msckf_update, zero_velocity_update
+from msckf_jax.core.update import msckf_update, zero_motion_test, zero_velocity_update
 from msckf_jax.core.window import clear_rows, marginalize, record_observations
 
 
@@ -45,8 +45,11 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
         return ins.propagate(state, chunk, noise, gravity)
 
     def on_frame(state: FilterState, plan: FramePlan, noise):
-        state = jax.lax.cond(plan.still, lambda s: zero_velocity_update(s, noise), lambda s: s,
-                             state)
+        still, _ = zero_motion_test(state, plan.gyro_mean_b, plan.accel_mean_b, plan.window_s,
+                                    noise, gravity, fcfg.zupt_noise_multiplier)
+        state, still = jax.lax.cond(plan.still & still,
+                                    lambda s: zero_velocity_update(s, noise),
+                                    lambda s: (s, jnp.bool_(False)), state)
         if plan.update_rows.shape[0] > 0:
             state, rep = msckf_update(state, plan.update_rows, plan.update_valid, noise, fcfg,
                                       focal)
@@ -57,12 +60,12 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
                 failed=jnp.sum(tried & (rep.status != OK)),
                 nis=jnp.sum(jnp.where(rep.accepted, rep.nis, 0.0)),
                 dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
-                still=plan.still,
+                still=still,
                 logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
             )
         else:
             zero = jnp.zeros((), int)  # the dtype of the sums above
-            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, plan.still, jnp.zeros(()))
+            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, still, jnp.zeros(()))
         state = clear_rows(state, plan.clear)
         state = jax.lax.cond(state.clones.valid[plan.slot],
                              lambda s: marginalize(s, plan.slot), lambda s: s, state)

@@ -76,7 +76,10 @@ class FramePlan(NamedTuple):
     update_rows: jnp.ndarray  # (K,) int32, rows used in this frame's update
     update_valid: jnp.ndarray  # (K,) bool
     clear: jnp.ndarray  # (F,) bool, rows forgotten after the update
-    still: jnp.ndarray  # () bool, the image did not move (zero-velocity update)
+    still: jnp.ndarray  # () bool, image and accelerometer look still: try a zero-velocity update
+    gyro_mean_b: jnp.ndarray  # (3,) rad/s, mean gyro over the zero-motion window
+    accel_mean_b: jnp.ndarray  # (3,) m/s^2, mean specific force over the zero-motion window
+    window_s: jnp.ndarray  # () s, span those means average (0: no samples)
 
 
 class FrameReport(NamedTuple):

@@ -1,6 +1,8 @@
 """Feature triangulation, eq (20)-(31): two-view least squares, then Gauss-Newton on the
 anchor camera's inverse depth ``y = [X/Z, Y/Z, 1/Z]``. Works on the fixed window slots with an
-observation mask and returns a status code instead of raising.
+observation mask and returns a status code instead of raising: too few observations, a depth
+out of range, too little parallax, Gauss-Newton not converged (its last step still large), or a
+reprojection error over the limit in some observation.
 """
 
 from typing import NamedTuple
@@ -11,7 +13,8 @@ import jax.numpy as jnp
 from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.core.linalg import inv_spd
 
-OK, TOO_FEW_OBSERVATIONS, BAD_DEPTH, LOW_PARALLAX = 0, 1, 2, 3
+OK, TOO_FEW_OBSERVATIONS, BAD_DEPTH, LOW_PARALLAX, NOT_CONVERGED, BAD_REPROJECTION = range(6)
+CONVERGED_STEP = 1e-4  # largest last Gauss-Newton step of a converged y, relative to |y|
 
 
 class Triangulation(NamedTuple):
@@ -71,10 +74,11 @@ def two_view_point(xy1, xy2, R_12, t_12):
     return lam[0] * _bearing(xy1)
 
 
-def triangulate(xy, obs, frame, q_nc, p_nc, valid, cfg) -> Triangulation:
+def triangulate(xy, obs, frame, q_nc, p_nc, valid, cfg, max_error=jnp.inf) -> Triangulation:
     """Triangulate one feature seen at ``xy`` (N, 2) in the slots where ``obs`` is True.
 
     The anchor is the earliest observing clone, the second view of the initial guess the latest.
+    ``max_error``: largest accepted reprojection error of one observation (normalized units).
     """
     obs = obs & valid
     order = jnp.where(obs, frame, jnp.iinfo(jnp.int32).max)
@@ -90,15 +94,18 @@ def triangulate(xy, obs, frame, q_nc, p_nc, valid, cfg) -> Triangulation:
     y0 = jnp.array([xy[anchor, 0], xy[anchor, 1], 1.0 / z0])
     w = obs.astype(xy.dtype)[:, None, None]
 
-    def gauss_newton(_, y):
+    def step(y):
         J = inverse_depth_jacobian(y, R_iA, t_iA) * w
         e = inverse_depth_residual(y, xy, R_iA, t_iA) * w[:, :, 0]
         JtJ = jnp.einsum("nki,nkj->ij", J, J)
         Jte = jnp.einsum("nki,nk->i", J, e)
         damping = 1e-9 * (jnp.trace(JtJ) + 1e-12)
-        return y - inv_spd(JtJ + damping * jnp.eye(3)) @ Jte
+        return -inv_spd(JtJ + damping * jnp.eye(3)) @ Jte
 
-    y = jax.lax.fori_loop(0, cfg.gn_iterations, gauss_newton, y0)
+    y = jax.lax.fori_loop(0, cfg.gn_iterations, lambda _, y: y + step(y), y0)
+    converged = jnp.linalg.norm(step(y)) <= CONVERGED_STEP * jnp.linalg.norm(y)
+    error = jnp.linalg.norm(inverse_depth_residual(y, xy, R_iA, t_iA), axis=-1)
+    fits = jnp.all(jnp.where(obs, error <= max_error, True))
     rho = jnp.where(jnp.abs(y[2]) < 1e-12, 1e-12, y[2])
     p_A = jnp.array([y[0], y[1], 1.0]) / rho
     p_f_n = R_nc[anchor] @ p_A + p_nc[anchor]
@@ -108,7 +115,8 @@ def triangulate(xy, obs, frame, q_nc, p_nc, valid, cfg) -> Triangulation:
     rays = rays / jnp.linalg.norm(rays, axis=-1, keepdims=True)
     cos = jnp.where(obs, rays @ rays[anchor], 1.0)
     parallax_ok = jnp.min(cos) < jnp.cos(jnp.deg2rad(cfg.min_parallax_deg))
-    status = jnp.where(jnp.sum(obs) < 3, TOO_FEW_OBSERVATIONS,
-                       jnp.where(~depth_ok | ~jnp.all(jnp.isfinite(y)), BAD_DEPTH,
-                                 jnp.where(~parallax_ok, LOW_PARALLAX, OK)))
+    status = jnp.select(
+        [jnp.sum(obs) < 3, ~depth_ok | ~jnp.all(jnp.isfinite(y)), ~parallax_ok, ~converged,
+         ~fits],
+        [TOO_FEW_OBSERVATIONS, BAD_DEPTH, LOW_PARALLAX, NOT_CONVERGED, BAD_REPROJECTION], OK)
     return Triangulation(p_f_n, y, anchor, status)

@@ -123,7 +123,9 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     """
     c, tab = state.clones, state.tracks
     xy, obs = tab.xy[rows], tab.obs[rows] & row_valid[:, None]
-    tri = jax.vmap(lambda a, o: triangulate(a, o, c.frame, c.q_nc, c.p_nc, c.valid, fcfg))(xy, obs)
+    max_error = fcfg.max_reprojection_px / pixel_focal
+    tri = jax.vmap(lambda a, o: triangulate(a, o, c.frame, c.q_nc, c.p_nc, c.valid, fcfg,
+                                            max_error))(xy, obs)
     usable = (tri.status == OK) & row_valid
     # unusable features get a finite stand-in point (1 m along the anchor's optical axis)
     axis_n = quat_to_rot(c.q_nc[tri.anchor])[:, :, 2]
@@ -181,16 +183,60 @@ def apply_correction(state: FilterState, dx) -> FilterState:
     return state._replace(nav=nav, clones=clones)
 
 
-def zero_velocity_update(state: FilterState, noise) -> FilterState:
-    """Pseudo-measurement ``v_n = 0`` (std ``noise.zupt_sigma_velocity``), Joseph form.
+def zero_motion_residual(nav, gyro_mean_b, accel_mean_b, gravity: float):
+    """``r`` (6,) of the zero-motion hypothesis: ``[gyro - bg_b, accel - ba_b - R_nb^T g_up]``
+    (rad/s, m/s^2), zero at rest up to noise; ``g_up = [0, 0, gravity]``."""
+    f_rest_b = quat_to_rot(nav.q_nb).T @ jnp.array([0.0, 0.0, gravity])
+    return jnp.concatenate([gyro_mean_b - nav.bg_b, accel_mean_b - nav.ba_b - f_rest_b])
+
+
+def zero_motion_jacobian(nav, gravity: float):
+    """``H`` (6 x 15): d r / d error of `zero_motion_residual` at rest.
+
+    With ``bg_true = bg_est + eps`` the gyro rows are ``I`` on ``eps_b``; with
+    ``R_true^T = R_est^T (I - [phi x])`` the accel rows are ``R_nb^T [g_up x]`` on ``phi`` and
+    ``I`` on ``nabla_b``.
+    """
+    R_bn = quat_to_rot(nav.q_nb).T
+    H = jnp.zeros((6, IMU_DIM)).at[0:3, BG].set(jnp.eye(3)).at[3:6, BA].set(jnp.eye(3))
+    return H.at[3:6, 0:3].set(R_bn @ skew(jnp.array([0.0, 0.0, gravity])))
+
+
+def zero_motion_test(state: FilterState, gyro_mean_b, accel_mean_b, window_s, noise,
+                     gravity: float, multiplier: float):
+    """Whether the IMU means over ``window_s`` (s) agree with rest: the chi-square (6 dof, 95 %)
+    of `zero_motion_residual` under the state covariance plus white noise of the densities
+    times ``multiplier``, averaged over the window. Returns (passed, NIS)."""
+    nav = state.nav
+    r = zero_motion_residual(nav, gyro_mean_b, accel_mean_b, gravity)
+    H = zero_motion_jacobian(nav, gravity)
+    T = jnp.maximum(window_s, 1e-9)
+    R = (multiplier**2 / T) * jnp.diag(jnp.concatenate([
+        jnp.full(3, noise.gyro_noise_density**2), jnp.full(3, noise.accel_noise_density**2)]))
+    P_ii = state.P[:IMU_DIM, :IMU_DIM]
+    nis, _ = spd_quadratic_logdet(H @ P_ii @ H.T + R, r)
+    return (window_s > 0) & (nis < chi2_quantile_95(6)), nis
+
+
+def zero_velocity_jacobian(n: int):
+    """``H`` (3 x n): d v_true / d error, ``-I`` on the velocity error (``v_true = v_est - dv``)."""
+    return jnp.zeros((3, n)).at[:, VEL].set(-jnp.eye(3))
+
+
+def zero_velocity_update(state: FilterState, noise):
+    """Pseudo-measurement ``v_n = 0`` (std ``noise.zupt_sigma_velocity``), Joseph form, gated
+    at the 95 % chi-square (3 dof) quantile. Returns (state, applied).
 
     ``r = 0 - v_est = -dv + n`` since ``v_true = v_est - dv``, so ``H = -I`` on the velocity.
     """
     P = state.P
-    H = jnp.zeros((3, P.shape[0])).at[:, VEL].set(-jnp.eye(3))
+    H = zero_velocity_jacobian(P.shape[0])
     r = -state.nav.v_n
     R = noise.zupt_sigma_velocity**2 * jnp.eye(3)
-    K = (inv_spd(H @ P @ H.T + R) @ (H @ P)).T
+    S_inv = inv_spd(H @ P @ H.T + R)
+    applied = r @ S_inv @ r < chi2_quantile_95(3)
+    K = (S_inv @ (H @ P)).T
     I_KH = jnp.eye(P.shape[0]) - K @ H
     P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
-    return apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)
+    updated = apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(applied, a, b), updated, state), applied

@@ -12,7 +12,14 @@ from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3
 from msckf_jax.core.state import ATT, POS, initial_covariance, nav_state
 from msckf_jax.core.update import chi2_quantile
 from msckf_jax.pipeline.online import run_tracks
-from msckf_jax.pipeline.replay import PaddedSequence, ReplayResult, prepare, replay_batch, stack
+from msckf_jax.pipeline.replay import (
+    PaddedSequence,
+    ReplayResult,
+    prepare,
+    replay_batch,
+    stack,
+    stack_sequences,
+)
 from msckf_jax.sim import trajectory
 from msckf_jax.sim.sequence import Simulation, simulate, track_sequence
 
@@ -112,7 +119,8 @@ def simulated_batch(config: Config, runs: int, duration_s: float, seed: int = 0)
     sims = [simulate(traj, config, seed=seed + r, duration_s=duration_s, prior_biases=True)
             for r in range(runs)]
     starts = [perturbed_start(sim, config.noise, rng) for sim in sims]
-    padded = stack([prepare(track_sequence(sim), config, nav) for sim, nav in zip(sims, starts)])
+    padded = stack_sequences([prepare(track_sequence(sim), config, nav)
+                              for sim, nav in zip(sims, starts)])
     return SimulatedBatch(sims, padded, stack(starts))
 
 

@@ -21,7 +21,7 @@ from msckf_jax.datasets.sequence import ImuSamples, Sequence
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
-from msckf_jax.pipeline.planning import frame_chunks, frames_by_index, planner_for
+from msckf_jax.pipeline.planning import frame_chunks, frames_by_index, imu_window, planner_for
 
 
 class RunResult(NamedTuple):
@@ -33,7 +33,8 @@ class RunResult(NamedTuple):
     v_n: np.ndarray  # (Nf, 3)
     P_imu: np.ndarray  # (Nf, 15, 15) covariance of the IMU error state
     reports: FrameReport  # stacked per frame
-    dropped: int  # due features not used (too short or over capacity)
+    too_short: int  # due features not used: too few observations
+    over_capacity: int  # due features not used: more than the update capacity in a frame
     resets: int  # times the filter diverged and was reset
     wall_s: float  # s, wall time of the loop
 
@@ -98,7 +99,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     state, plans = filt.init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
     out_t, out_p, out_q, out_v, out_s, reports = [], [], [], [], [], []
-    dropped, resets, gated_streak, good_nav = 0, 0, 0, jax.device_get(nav0)
+    too_short, over_capacity, resets, gated_streak = 0, 0, 0, 0
+    good_nav = jax.device_get(nav0)
     t_now = float(nav0.t)
     start = time.perf_counter()
     for k in range(first, len(frame_t)):
@@ -106,8 +108,10 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         for chunk in frame_chunks(imu, t_now, t_frame, fcfg.max_imu_per_frame):
             state = filt.propagate(state, chunk, noise)
         t_now = t_frame
-        plan, stats = plans.plan(*observe(k, state))
-        dropped += stats.dropped
+        plan, stats = plans.plan(*observe(k, state),
+                                 imu_window(imu, t_frame, fcfg.zupt_window_s))
+        too_short += stats.too_short
+        over_capacity += stats.over_capacity
         state, report = filt.on_frame(state, plan, noise)
         nav, P_imu, report = jax.device_get((state.nav, state.P[:15, :15], report))
         gated_streak = 0 if report.used > 0 else gated_streak + int(report.gated > 0)
@@ -131,7 +135,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     wall = time.perf_counter() - start
     stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
     return RunResult(np.asarray(out_t), np.asarray(out_p), np.asarray(out_q), np.asarray(out_v),
-                     np.asarray(out_s), stacked, dropped, resets, wall)
+                     np.asarray(out_s), stacked, too_short, over_capacity, resets, wall)
 
 
 def _stderr(message: str) -> None:

@@ -1,14 +1,22 @@
 """Host-side planning of each frame: its IMU chunks, and the track table (feature ids to fixed
 rows) with the frame's update plan.
 
-The plan depends only on the tracks, never on the filter state, so a whole sequence can be
-planned ahead (for `lax.scan` replay) or frame by frame (online). Window slots are a ring:
-frame ``k`` takes slot ``k mod N``; when that slot still holds a clone (the window is full),
-the oldest clone is marginalized first (oldest-first rule), and every feature seen in it is
-used in this frame's update, together with the features whose track ended. A used row is
-cleared; a track that goes on starts afresh in the same row, so each observation is used once.
+The plan depends only on the tracks and the IMU, never on the filter state, so a whole
+sequence can be planned ahead (for `lax.scan` replay) or frame by frame (online). Window slots
+are a ring: each cloned frame takes the next slot; when that slot still holds a clone (the
+window is full), the oldest clone is marginalized first (oldest-first rule), and every feature
+seen in it is used in this frame's update, together with the features whose track ended. A
+used row is cleared; a track that goes on starts afresh in the same row, so each observation is
+used once.
+
+A frame that looks still (median image motion at most ``zupt_max_disparity_px`` and the mean
+specific force over the last ``zupt_window_s`` within the zero-motion tolerance of gravity's
+magnitude) replaces the newest clone instead of taking a new slot, so a still camera does not
+fill the window with identical clones; the filter then tests the zero-motion hypothesis against
+its own state before it applies a zero-velocity update (`msckf_jax.core.update`).
 """
 
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -24,44 +32,85 @@ class PlanStats(NamedTuple):
     """Host-side bookkeeping of one frame."""
 
     candidates: int  # rows due for an update
-    dropped: int  # due rows not used (too short, or over the update capacity)
+    too_short: int  # due rows not used: fewer than ``min_observations`` observations
+    over_capacity: int  # due rows not used: more than ``max_update`` usable in this frame
     overflow: int  # new tracks not admitted because the table was full
     disparity_px: float  # median image motion of the features seen in the last frame too
 
 
 def bucket_size(n: int, max_update: int) -> int:
-    """Compiled update size for ``n`` features: 0, 8 or ``max_update``."""
-    return 0 if n == 0 else (8 if n <= 8 else max_update)
+    """Compiled update size for ``n`` features: 0, else the smallest of 8, 16, 32, ... that
+    holds them, at most ``max_update``."""
+    return 0 if n == 0 else min(max_update, max(8, 1 << (n - 1).bit_length()))
+
+
+def bucket_sizes(max_update: int) -> list[int]:
+    """Every size `bucket_size` returns for ``max_update``: each one a compiled variant."""
+    return sorted({bucket_size(n, max_update) for n in range(max_update + 1)})
+
+
+class ImuWindow(NamedTuple):
+    """Mean IMU measurements over the zero-motion window before a frame."""
+
+    gyro_mean_b: np.ndarray  # (3,) rad/s
+    accel_mean_b: np.ndarray  # (3,) m/s^2
+    window_s: float  # s, the span the means stand for (samples x their spacing; 0: none)
+
+
+class StillTest(NamedTuple):
+    """The host's part of the zero-velocity detector (the filter tests the rest)."""
+
+    disparity_px: float  # px, largest median image motion of a still frame
+    gravity: float  # m/s^2
+    accel_sigma: float  # m/s^2/sqrt(Hz), accel noise density times the zero-motion multiplier
+
+    def accel_still(self, window: ImuWindow) -> bool:
+        """The mean specific force's magnitude is gravity's, within the 95 % bound of the
+        inflated white noise averaged over the window."""
+        if window.window_s <= 0:
+            return False
+        tolerance = 1.959963984540054 * self.accel_sigma / math.sqrt(window.window_s)
+        return abs(float(np.linalg.norm(window.accel_mean_b)) - self.gravity) < tolerance
 
 
 class TrackPlanner:
     """Assigns feature ids to table rows and plans each frame's update."""
 
     def __init__(self, max_features: int, max_clones: int, max_update: int, focal_px: float,
-                 still_disparity_px: float, min_observations: int = 3):
+                 still: StillTest, min_observations: int = 3):
         self.F, self.N, self.K = max_features, max_clones, max_update
-        self.focal_px, self.still_px = focal_px, still_disparity_px
+        self.focal_px, self.still = focal_px, still
         self.min_obs = min_observations
         self.row_of_id: dict[int, int] = {}
         self.free = list(range(max_features - 1, -1, -1))
         self.obs = np.zeros((max_features, max_clones), dtype=bool)
         self.last_xy: dict[int, np.ndarray] = {}
         self.slot_used = np.zeros(max_clones, dtype=bool)
-        self.frame = 0
+        self.frame = 0  # frames planned
+        self.cloned = 0  # frames that took a new slot
+        self.newest: int | None = None  # slot of the newest clone
 
-    def plan(self, ids, xy) -> tuple[FramePlan, PlanStats]:
-        """Plan the next frame, whose features are ``ids`` (n,) at ``xy`` (n, 2)."""
+    def plan(self, ids, xy, window: ImuWindow) -> tuple[FramePlan, PlanStats]:
+        """Plan the next frame, whose features are ``ids`` (n,) at ``xy`` (n, 2), with the IMU
+        means before it."""
         ids = [int(i) for i in ids]
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-        slot = self.frame % self.N
+        moved = [np.linalg.norm(p - self.last_xy[i]) * self.focal_px
+                 for i, p in zip(ids, xy) if i in self.last_xy]
+        disparity = float(np.median(moved)) if len(moved) >= 5 else np.inf
+        still = disparity < self.still.disparity_px and self.still.accel_still(window)
+        replace = still and self.newest is not None
+        slot = self.newest if replace else self.cloned % self.N
         current = set(ids)
         active = [r for r in self.row_of_id.values() if self.obs[r].any()]
         lost = {r for i, r in self.row_of_id.items() if i not in current}
         due = set(lost)
-        if self.slot_used[slot]:
+        if self.slot_used[slot] and not replace:
             due |= {r for r in active if self.obs[r, slot]}
         due = sorted(due, key=lambda r: (-int(self.obs[r].sum()), r))
-        usable = [r for r in due if self.obs[r].sum() >= self.min_obs][: self.K]
+        usable = [r for r in due if self.obs[r].sum() >= self.min_obs]
+        over_capacity = max(len(usable) - self.K, 0)
+        usable = usable[: self.K]
         K = bucket_size(len(usable), self.K)
         rows = np.zeros(K, dtype=np.int32)
         rows[: len(usable)] = usable
@@ -77,8 +126,6 @@ class TrackPlanner:
         seen = np.zeros(self.F, dtype=bool)
         frame_xy = np.zeros((self.F, 2))
         overflow = 0
-        moved = [np.linalg.norm(p - self.last_xy[i]) * self.focal_px
-                 for i, p in zip(ids, xy) if i in self.last_xy]
         self.last_xy = dict(zip(ids, xy))
         for i, p in zip(ids, xy):
             r = self.row_of_id.get(i)
@@ -90,22 +137,39 @@ class TrackPlanner:
             seen[r], frame_xy[r] = True, p
         self.obs[:, slot] = seen
         self.slot_used[slot] = True
-        disparity = float(np.median(moved)) if len(moved) >= 5 else np.inf
         plan = FramePlan(
             slot=np.int32(slot), frame=np.int32(self.frame), xy=frame_xy, seen=seen,
-            update_rows=rows, update_valid=valid, clear=clear,
-            still=np.bool_(disparity < self.still_px),
+            update_rows=rows, update_valid=valid, clear=clear, still=np.bool_(still),
+            gyro_mean_b=np.asarray(window.gyro_mean_b, float),
+            accel_mean_b=np.asarray(window.accel_mean_b, float),
+            window_s=np.float64(window.window_s),
         )
         self.frame += 1
-        return plan, PlanStats(len(due), len(due) - len(usable), overflow, disparity)
+        self.cloned += 0 if replace else 1
+        self.newest = slot
+        return plan, PlanStats(len(due), len(due) - len(usable) - over_capacity, over_capacity,
+                               overflow, disparity)
 
 
 def planner_for(config: Config) -> TrackPlanner:
-    """A fresh `TrackPlanner` with the capacities and ZUPT threshold of ``config``."""
+    """A fresh `TrackPlanner` with the capacities and zero-velocity thresholds of ``config``."""
     fcfg = config.filter
     fu, fv = config.camera.intrinsics[:2]
+    still = StillTest(fcfg.zupt_max_disparity_px, config.imu.gravity,
+                      fcfg.zupt_noise_multiplier * config.noise.accel_noise_density)
     return TrackPlanner(fcfg.max_features, fcfg.max_clones, fcfg.max_update_features,
-                        0.5 * (fu + fv), fcfg.zupt_max_disparity_px)
+                        0.5 * (fu + fv), still)
+
+
+def imu_window(imu: ImuSamples, t: float, window_s: float) -> ImuWindow:
+    """Mean gyro and accelerometer over the samples in ``(t - window_s, t]`` (s)."""
+    lo = int(np.searchsorted(imu.t, t - window_s, side="right"))
+    hi = int(np.searchsorted(imu.t, t, side="right"))
+    n = hi - lo
+    if n < 2:
+        return ImuWindow(np.zeros(3), np.zeros(3), 0.0)
+    span = float(imu.t[hi - 1] - imu.t[lo]) * n / (n - 1)
+    return ImuWindow(imu.gyro_b[lo:hi].mean(axis=0), imu.accel_b[lo:hi].mean(axis=0), span)
 
 
 def frames_by_index(tracks: TrackSequence):

@@ -2,8 +2,8 @@
 
 `prepare` (host side) cuts the IMU into one chunk per frame, as wide as the busiest frame
 needs (at most ``filter.max_imu_per_frame`` intervals), and plans every frame's update with
-`TrackPlanner`, padding the update rows to ``filter.max_update_features`` (padded rows are
-invalid, hence masked, so the numbers equal the bucketed step-by-step filter of
+`TrackPlanner`, padding the update rows to the largest update bucket the sequence needs (padded
+rows are invalid, hence masked, so the numbers equal the bucketed step-by-step filter of
 `online.run_tracks`). `replay` runs propagate + on_frame over all frames in one compiled
 program (one compilation per sequence shape); its scan body is rematerialized
 (`jax.checkpoint`) so that a gradient stores only the per-frame filter state. Unlike
@@ -23,7 +23,13 @@ from msckf_jax.core.filter import Filter, make_filter
 from msckf_jax.core.state import IMU_DIM, FramePlan, FrameReport, ImuChunk, NavState
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.datasets.tracks import TrackSequence
-from msckf_jax.pipeline.planning import bucket_size, frame_chunks, frames_by_index, planner_for
+from msckf_jax.pipeline.planning import (
+    bucket_sizes,
+    frame_chunks,
+    frames_by_index,
+    imu_window,
+    planner_for,
+)
 
 
 class PaddedSequence(NamedTuple):
@@ -81,12 +87,12 @@ def pad_plan(plan: FramePlan, K: int) -> FramePlan:
     return plan._replace(update_rows=rows, update_valid=valid)
 
 
-def prepare(tracks: TrackSequence, config: Config, nav0: NavState,
-            imu_capacity: int | None = None) -> PaddedSequence:
+def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequence:
     """Host side: the frames at or after ``nav0.t`` as a `PaddedSequence` (the same chunks and
-    plans as `online.run_tracks`). Each frame's chunk has ``imu_capacity`` intervals (at
-    most ``filter.max_imu_per_frame``; default: as many as the busiest frame needs). Padding
-    intervals (``dt = 0``) are exact identities, so the width changes no number."""
+    plans as `online.run_tracks`). Each frame's chunk has as many intervals as the busiest
+    frame needs (at most ``filter.max_imu_per_frame``), each plan as many update rows as the
+    largest update bucket used. Padding intervals (``dt = 0``) are exact identities and padded
+    rows are invalid, so the widths change no number (`pad_sequence`)."""
     fcfg = config.filter
     frames = frames_by_index(tracks)
     imu = tracks.imu()
@@ -97,12 +103,37 @@ def prepare(tracks: TrackSequence, config: Config, nav0: NavState,
     for k in range(first, len(tracks.frame_t)):
         t_frame = float(tracks.frame_t[k])
         chunks.append(frame_chunk(imu, t_prev, t_frame, fcfg.max_imu_per_frame))
-        plans.append(pad_plan(planner.plan(*frames[k])[0], fcfg.max_update_features))
+        window = imu_window(imu, t_frame, fcfg.zupt_window_s)
+        plans.append(planner.plan(*frames[k], window)[0])
         t_prev = t_frame
-    if imu_capacity is None:
-        imu_capacity = max(int(np.count_nonzero(np.asarray(c.dt))) for c in chunks) or 1
+    imu_capacity = max(int(np.count_nonzero(np.asarray(c.dt))) for c in chunks) or 1
     chunks = [ImuChunk(*(x[:imu_capacity] for x in c)) for c in chunks]
-    return PaddedSequence(jnp.asarray(tracks.frame_t[first:]), stack(chunks), stack(plans))
+    K = max(len(p.update_rows) for p in plans)
+    return PaddedSequence(jnp.asarray(tracks.frame_t[first:]), stack(chunks),
+                          stack([pad_plan(p, K) for p in plans]))
+
+
+def pad_sequence(padded: PaddedSequence, imu_capacity: int, update_capacity: int):
+    """``padded`` widened to ``imu_capacity`` IMU intervals and ``update_capacity`` update rows
+    per frame (padding intervals have ``dt = 0``, padding rows are invalid: no number changes)."""
+    def widen(x, width):
+        extra = width - x.shape[1]
+        if extra < 0:
+            raise ValueError(f"pad_sequence: width {x.shape[1]} exceeds {width}")
+        return jnp.pad(x, [(0, 0), (0, extra)] + [(0, 0)] * (x.ndim - 2))
+
+    plan = padded.plan._replace(update_rows=widen(padded.plan.update_rows, update_capacity),
+                                update_valid=widen(padded.plan.update_valid, update_capacity))
+    imu = ImuChunk(*(widen(x, imu_capacity) for x in padded.imu))
+    return padded._replace(imu=imu, plan=plan)
+
+
+def stack_sequences(sequences: list[PaddedSequence]) -> PaddedSequence:
+    """Prepared sequences of one length stacked for `replay_batch`, widened to a common IMU
+    and update width."""
+    imu_capacity = max(s.imu.dt.shape[1] for s in sequences)
+    update_capacity = max(s.plan.update_rows.shape[1] for s in sequences)
+    return stack([pad_sequence(s, imu_capacity, update_capacity) for s in sequences])
 
 
 def stack(trees):
@@ -123,16 +154,17 @@ def replay(noise, padded: PaddedSequence, nav0: NavState, config: Config) -> Rep
 def replay_program(config: Config, bucketed: bool = True):
     """The jitted ``(noise, padded, nav0) -> ReplayResult`` for the static settings of
     ``config``; cached, and compiled once per sequence shape. ``bucketed``: each frame runs the
-    update size of the step-by-step filter (`bucketed_on_frame`); else always all K rows (the
-    same numbers up to rounding; what a `vmap` runs cheapest, as it would run every bucket)."""
-    return _replay_program(make_filter(config), config.filter.max_update_features, bucketed)
+    update size of the step-by-step filter (`bucketed_on_frame`); else always all the padded
+    rows (the same numbers up to rounding; what a `vmap` runs cheapest, as it would run every
+    bucket)."""
+    return _replay_program(make_filter(config), bucketed)
 
 
 def bucketed_on_frame(filt: Filter, K: int):
     """``on_frame`` on a plan padded to ``K`` rows that runs the update size `bucket_size`
-    picks (0, 8 or K rows, via `lax.switch`): the step-by-step filter's code path, at its cost.
-    Under `vmap` every branch runs."""
-    sizes = sorted({bucket_size(n, K) for n in (0, min(8, K), K)})
+    picks (via `lax.switch`): the step-by-step filter's code path, at its cost. Under `vmap`
+    every branch runs."""
+    sizes = bucket_sizes(K)
 
     def branch(size):
         def on_frame(state, plan, noise):
@@ -150,10 +182,11 @@ def bucketed_on_frame(filt: Filter, K: int):
 
 
 @functools.lru_cache(maxsize=8)
-def _replay_program(filt: Filter, K: int, bucketed: bool):
-    on_frame = bucketed_on_frame(filt, K) if bucketed else filt.on_frame
-
+def _replay_program(filt: Filter, bucketed: bool):
     def run(noise, padded: PaddedSequence, nav0: NavState) -> ReplayResult:
+        K = padded.plan.update_rows.shape[-1]  # static: one compilation per padded width
+        on_frame = bucketed_on_frame(filt, K) if bucketed else filt.on_frame
+
         @jax.checkpoint
         def body(state, frame):
             chunk, plan = frame
@@ -171,17 +204,17 @@ def _replay_program(filt: Filter, K: int, bucketed: bool):
 
 def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
                  runs: bool = True, params: bool = False) -> ReplayResult:
-    """`replay` vmapped over Monte-Carlo runs (``padded`` and ``nav0`` stacked with `stack`,
+    """`replay` vmapped over Monte-Carlo runs (``padded`` stacked with `stack_sequences`,
+    ``nav0`` with `stack`,
     leading axis R) and/or parameter sets (``noise`` with leaf shape (S,)); the result's leading
     axes are (S, R) in that order where batched."""
-    program = _batch_program(make_filter(config), config.filter.max_update_features, runs,
-                             params)
+    program = _batch_program(make_filter(config), runs, params)
     return program(noise, padded, nav0)
 
 
 @functools.lru_cache(maxsize=8)
-def _batch_program(filt: Filter, K: int, runs: bool, params: bool):
-    fn = _replay_program(filt, K, False)
+def _batch_program(filt: Filter, runs: bool, params: bool):
+    fn = _replay_program(filt, False)
     if runs:
         fn = jax.vmap(fn, in_axes=(None, 0, 0))
     if params:

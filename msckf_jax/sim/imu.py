@@ -54,6 +54,26 @@ def markov_process(rng, n, dt, driving_noise, tau, b0) -> np.ndarray:
     return b
 
 
+ROTOR_HZ = (31.7, 47.3, 73.1, 88.9)  # rotor harmonics; above 100 Hz they alias at 200 Hz
+
+
+def rotor_vibration(rng, t, std) -> np.ndarray:
+    """Zero-mean rotor-like vibration (2, N, 3) at times ``t`` (s): per axis, sinusoids at
+    `ROTOR_HZ` with random phases and amplitudes jittered 20 % slowly, scaled to the per-sample
+    std ``std = (gyro rad/s, accel m/s^2)``."""
+    out = np.zeros((2, len(t), 3))
+    for sensor, sigma in enumerate(std):
+        if sigma == 0:
+            continue
+        phase = rng.uniform(0, 2 * np.pi, (len(ROTOR_HZ), 3))
+        drift = rng.uniform(0, 2 * np.pi, (len(ROTOR_HZ), 3))
+        for k, f in enumerate(ROTOR_HZ):
+            amplitude = 1.0 + 0.2 * np.sin(0.3 * t[:, None] + drift[k])
+            out[sensor] += amplitude * np.sin(2 * np.pi * f * t[:, None] + phase[k])
+        out[sensor] *= sigma / np.sqrt(0.5 * len(ROTOR_HZ))
+    return out
+
+
 def synthesize_imu(
     traj: Trajectory,
     noise: NoiseParams,
@@ -65,11 +85,14 @@ def synthesize_imu(
     bg0_b=(0.0, 0.0, 0.0),
     ba0_b=(0.0, 0.0, 0.0),
     noiseless=False,
+    vibration=(0.0, 0.0),
 ) -> ImuData:
     """IMU samples at ``rate_hz`` on ``[t0, t1]`` (default: the whole trajectory).
 
     ``rng``: a numpy Generator or seed. ``bg0_b``, ``ba0_b``: true biases at ``t0``.
     ``noiseless``: no white noise and constant zero-driving biases (they still decay).
+    ``vibration``: per-sample std (rad/s, m/s^2) of rotor-like vibration on the gyro and the
+    accelerometer (`rotor_vibration`), added on top of the noise model.
     """
     span = time_span(traj)
     t = sample_times(span[0] if t0 is None else t0, span[1] if t1 is None else t1, rate_hz)
@@ -80,10 +103,11 @@ def synthesize_imu(
     bg_b = markov_process(rng, len(t), dt, scale * noise.gyro_drift_noise, noise.tau_gyro, bg0_b)
     ba_b = markov_process(rng, len(t), dt, scale * noise.accel_bias_noise, noise.tau_accel, ba0_b)
     white = rng.normal(size=(2, len(t), 3)) * scale / np.sqrt(dt)
+    shake = rotor_vibration(rng, t, vibration)
     return ImuData(
         t=t,
-        gyro_b=omega_b + bg_b + noise.gyro_noise_density * white[0],
-        accel_b=f_b + ba_b + noise.accel_noise_density * white[1],
+        gyro_b=omega_b + bg_b + noise.gyro_noise_density * white[0] + shake[0],
+        accel_b=f_b + ba_b + noise.accel_noise_density * white[1] + shake[1],
         bg_b=bg_b,
         ba_b=ba_b,
     )

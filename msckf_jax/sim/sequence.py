@@ -78,6 +78,7 @@ def simulate(
     prior_biases=False,
     max_features=40,
     track_length=(5, 30),
+    vibration=(0.0, 0.0),
 ) -> Simulation:
     """Simulate IMU (at ``config.imu.rate_hz``) and feature tracks along ``traj``.
 
@@ -87,7 +88,8 @@ def simulate(
     ``config.noise.pixel_noise``. ``noiseless``: no IMU noise, constant zero biases and no pixel
     noise (outliers still as ``outlier_rate``). ``prior_biases``: draw the initial biases from
     the filter's prior (``config.noise.init_sigma_gyro_drift`` / ``init_sigma_accel_bias``),
-    else they start at zero.
+    else they start at zero. ``vibration``: per-sample std of rotor-like IMU vibration (rad/s,
+    m/s^2), see `imu.rotor_vibration`.
     """
     map_seed, imu_seed, track_seed = np.random.SeedSequence(seed).spawn(3)
     t0, t1 = time_span(traj)
@@ -99,7 +101,7 @@ def simulate(
         sigma = np.array([noise.init_sigma_gyro_drift, noise.init_sigma_accel_bias])
         b0 = imu_rng.normal(size=(2, 3)) * sigma[:, None]
     imu = synthesize_imu(traj, noise, config.imu.gravity, config.imu.rate_hz, imu_rng, t0, t1,
-                         b0[0], b0[1], noiseless)
+                         b0[0], b0[1], noiseless, vibration)
     if landmarks_p_n is None:
         landmarks_p_n = room_around(traj, np.random.default_rng(map_seed))
     if pixel_noise_px is None:
@@ -114,6 +116,6 @@ def simulate(
         "seed": seed, "camera_rate_hz": camera_rate_hz, "imu_rate_hz": config.imu.rate_hz,
         "pixel_noise_px": pixel_noise_px, "outlier_rate": outlier_rate, "noiseless": noiseless,
         "prior_biases": prior_biases, "max_features": max_features,
-        "track_length": f"{track_length[0]}-{track_length[1]}",
+        "track_length": f"{track_length[0]}-{track_length[1]}", "vibration": list(vibration),
     }
     return Simulation(imu, tracks, truth_at(traj, imu, t_frame), traj.epoch_ns, settings)

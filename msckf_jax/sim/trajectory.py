@@ -198,7 +198,8 @@ def _camera_heading_attitude(yaw, pitch, roll, R_bc):
 
 
 def _generated(t, p_n, yaw, R_bc, wobble_rad, knot_spacing):
-    """Fit a trajectory to a generated path with a camera heading ``yaw`` plus a gentle wobble."""
+    """Fit a trajectory to a generated path with a camera heading ``yaw`` plus a gentle wobble
+    (``wobble_rad``: a number, or one amplitude per sample)."""
     pitch = 0.1 + wobble_rad * np.sin(0.7 * t)
     roll = wobble_rad * np.sin(1.1 * t + 0.5)
     yaw = yaw + wobble_rad * np.sin(0.9 * t + 1.0)
@@ -210,6 +211,16 @@ def _sample_times(duration_s):
     return np.linspace(0.0, duration_s, int(math.ceil(duration_s * 100.0)) + 1)
 
 
+def _figure_eight_path(tau, size_m, height_m, period_s):
+    """Positions (N, 3) m and headings (N,) rad along the figure-eight at path times ``tau``."""
+    w = 2.0 * np.pi / period_s
+    ax, ay = size_m
+    p_n = np.stack([ax * np.sin(w * tau), ay * np.sin(2 * w * tau),
+                    height_m + 0.2 * np.sin(3 * w * tau)], axis=-1)
+    yaw = np.unwrap(np.arctan2(2 * ay * np.cos(2 * w * tau), ax * np.cos(w * tau)))
+    return p_n, yaw
+
+
 def figure_eight(duration_s, R_bc=None, size_m=(3.0, 1.5), height_m=1.5, period_s=12.0,
                  wobble_rad=0.15, knot_spacing=0.1) -> Trajectory:
     """Horizontal figure-eight (Gerono lemniscate), camera looking along the direction of travel.
@@ -219,12 +230,20 @@ def figure_eight(duration_s, R_bc=None, size_m=(3.0, 1.5), height_m=1.5, period_
     varies by 0.2 m about ``height_m``.
     """
     t = _sample_times(duration_s)
-    w = 2.0 * np.pi / period_s
-    ax, ay = size_m
-    p_n = np.stack([ax * np.sin(w * t), ay * np.sin(2 * w * t),
-                    height_m + 0.2 * np.sin(3 * w * t)], axis=-1)
-    yaw = np.unwrap(np.arctan2(2 * ay * np.cos(2 * w * t), ax * np.cos(w * t)))
+    p_n, yaw = _figure_eight_path(t, size_m, height_m, period_s)
     return _generated(t, p_n, yaw, R_bc, wobble_rad, knot_spacing)
+
+
+def still_start(duration_s, R_bc=None, still_s=3.0, ramp_s=2.0, size_m=(3.0, 1.5),
+                height_m=1.5, period_s=12.0, wobble_rad=0.15, knot_spacing=0.1) -> Trajectory:
+    """At rest for ``still_s`` (s), then off along the `figure_eight`, its speed and wobble
+    rising over ``ramp_s`` (s) (a C2 smooth step): a recording that starts still."""
+    t = _sample_times(duration_s)
+    u = np.clip((t - still_s) / ramp_s, 0.0, 1.0)
+    ramp = u**3 * (10.0 - 15.0 * u + 6.0 * u**2)  # smootherstep: 0 before, 1 after
+    tau = np.concatenate([[0.0], np.cumsum(0.5 * (ramp[1:] + ramp[:-1]) * np.diff(t))])
+    p_n, yaw = _figure_eight_path(tau, size_m, height_m, period_s)
+    return _generated(t, p_n, yaw, R_bc, ramp * wobble_rad, knot_spacing)
 
 
 def circle(duration_s, R_bc=None, radius_m=2.0, height_m=1.5, period_s=15.0,
@@ -247,4 +266,17 @@ def hover(duration_s, R_bc=None, amplitude_m=0.1, height_m=1.5, wobble_rad=0.1,
     return _generated(t, p_n, np.zeros_like(t), R_bc, wobble_rad, knot_spacing)
 
 
-GENERATED = {"figure8": figure_eight, "circle": circle, "hover": hover}
+def slow_flight(duration_s, R_bc=None, speed_m_s=0.3, height_m=1.5, sway_m=0.3,
+                sway_period_s=8.0, wobble_rad=0.02, knot_spacing=0.1) -> Trajectory:
+    """Slow straight flight along +x at ``speed_m_s``, camera looking ahead at a nearly constant
+    heading, swaying ``sway_m`` sideways and half that vertically: little image motion and
+    small accelerations, what a zero-velocity detector can mistake for rest."""
+    t = _sample_times(duration_s)
+    w = 2.0 * np.pi / sway_period_s
+    p_n = np.stack([speed_m_s * t, sway_m * np.sin(w * t),
+                    height_m + 0.5 * sway_m * np.sin(1.3 * w * t)], axis=-1)
+    return _generated(t, p_n, np.zeros_like(t), R_bc, wobble_rad, knot_spacing)
+
+
+GENERATED = {"figure8": figure_eight, "circle": circle, "hover": hover, "slow": slow_flight,
+             "still_start": still_start}

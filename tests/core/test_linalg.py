@@ -6,6 +6,7 @@ import pytest
 
 from msckf_jax.core.linalg import inv_spd, spd_quadratic_logdet
 from msckf_jax.core.update import FeatureBlocks, _null_space_terms
+from tests.helpers import null_space_rows
 
 
 def conditioned(rng, n, cond):
@@ -42,15 +43,8 @@ def test_spd_quadratic_logdet(cond):
 
 def qr_terms(blocks, P_cc, sigma2):
     """The null-space terms by an explicit complete QR of H_f (the textbook construction)."""
-    N = blocks.r.shape[0]
-    H_f = np.asarray(blocks.H_f).reshape(2 * N, 3)
-    H_x = np.zeros((2 * N, 6 * N))
-    for i in range(N):
-        H_x[2 * i:2 * i + 2, 6 * i:6 * i + 6] = blocks.H_c[i]
-    Q, _ = np.linalg.qr(H_f, mode="complete")
-    V = Q[:, 3:]
-    H0, r0 = V.T @ H_x, V.T @ np.asarray(blocks.r).reshape(2 * N)
-    S0 = H0 @ P_cc @ H0.T + sigma2 * np.eye(2 * N - 3)
+    H0, r0 = null_space_rows(blocks)
+    S0 = H0 @ P_cc @ H0.T + sigma2 * np.eye(len(r0))
     return H0.T @ H0, H0.T @ r0, r0 @ np.linalg.solve(S0, r0), np.linalg.slogdet(S0)[1]
 
 

@@ -1,5 +1,7 @@
 """Triangulation: exact on noiseless views, statistically consistent with its information."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,7 +9,9 @@ import numpy as np
 from msckf_jax.core.geometry import quat_from_rotvec, quat_to_rot
 from msckf_jax.core.triangulate import (
     BAD_DEPTH,
+    BAD_REPROJECTION,
     LOW_PARALLAX,
+    NOT_CONVERGED,
     OK,
     TOO_FEW_OBSERVATIONS,
     inverse_depth_jacobian,
@@ -71,3 +75,23 @@ def test_status_codes(config):
     q_nc, p_nc, p_f, xy = _views(rng, 1.0)
     two = jnp.zeros(N, bool).at[0].set(True).at[5].set(True)
     assert int(_tri(xy, two, q_nc, p_nc, config.filter).status) == TOO_FEW_OBSERVATIONS
+
+
+def test_fit_checks_reject_an_outlier_and_an_unconverged_solve(config):
+    """One observation 40 px off: the reprojection check (10 px) rejects the feature; the
+    two-view initial guess, not iterated, has not converged on noisy views."""
+    rng = np.random.default_rng(4)
+    q_nc, p_nc, p_f, xy = _views(rng, 1.0)
+    obs = jnp.ones(N, bool)
+    frame = jnp.arange(N, dtype=jnp.int32)
+    limit = config.filter.max_reprojection_px / 458.0
+    ok = triangulate(xy, obs, frame, q_nc, p_nc, obs, config.filter, limit)
+    assert int(ok.status) == OK
+    bad = xy.at[4, 0].add(40.0 / 458.0)
+    assert int(triangulate(bad, obs, frame, q_nc, p_nc, obs, config.filter, limit).status) == (
+        BAD_REPROJECTION)
+    noisy = xy + jnp.asarray(rng.normal(size=(N, 2))) * 2.0 / 458.0
+    no_iterations = dataclasses.replace(config.filter, gn_iterations=0)
+    assert int(triangulate(noisy, obs, frame, q_nc, p_nc, obs, no_iterations, limit).status) == (
+        NOT_CONVERGED)
+    assert int(triangulate(noisy, obs, frame, q_nc, p_nc, obs, config.filter, limit).status) == OK

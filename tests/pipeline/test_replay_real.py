@@ -12,6 +12,7 @@ from msckf_jax.datasets.groundtruth import poses
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_tracks
+from msckf_jax.pipeline.planning import bucket_sizes
 from tests.helpers import compiled_variants
 
 
@@ -41,10 +42,11 @@ def test_still_start_is_held(v101_run, v101_groundtruth):
 
 
 def test_bounded_compiled_variants(v101_run, v101_tracks, v101_groundtruth, config):
-    """At most three on_frame variants (update buckets 0, 8, K); a second run compiles nothing."""
+    """At most one on_frame variant per update bucket (0, 8, 16, ..., K); a second run compiles
+    nothing."""
     filt = make_filter(config)
     sizes = (compiled_variants(filt.propagate), compiled_variants(filt.on_frame))
-    assert sizes[1] <= 3
+    assert sizes[1] <= len(bucket_sizes(config.filter.max_update_features)) == 6
     run_tracks(v101_tracks, config, nav_state_at(v101_groundtruth, float(v101_tracks.frame_t[0])))
     assert (compiled_variants(filt.propagate), compiled_variants(filt.on_frame)) == sizes
 

@@ -5,7 +5,7 @@ import pytest
 
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_tracks
-from msckf_jax.pipeline.replay import prepare, replay, replay_program, slice_tracks
+from msckf_jax.pipeline.replay import pad_sequence, prepare, replay, replay_program, slice_tracks
 from tests.helpers import compiled_variants
 
 SLICE_S = 6.0  # s of real tracks per test sequence (121 frames)
@@ -54,14 +54,22 @@ def test_whole_real_replay_equals_step_by_step(v101_tracks, v101_groundtruth, co
 
 
 def test_one_compilation_per_shape(first_slice, v101_tracks, v101_groundtruth, config):
-    """A second sequence of the same shape reuses the compiled replay."""
+    """A second sequence of the same shape reuses the compiled replay; widening a sequence's
+    IMU and update rows (`pad_sequence`) changes no number."""
     _, nav0, padded = first_slice
     _, nav1, other = real_slice(v101_tracks, v101_groundtruth, config, 12.0)
     assert other.t.shape == padded.t.shape
+    widths = [max(a.shape[1], b.shape[1]) for a, b in ((padded.imu.dt, other.imu.dt),
+                                                        (padded.plan.update_rows,
+                                                         other.plan.update_rows))]
+    narrow = replay(config.noise, padded, nav0, config)
+    padded, other = (pad_sequence(s, *widths) for s in (padded, other))
     program = replay_program(config)
     replay(config.noise, padded, nav0, config)
     compiled = compiled_variants(program)
     out = replay(config.noise, other, nav1, config)
     assert compiled_variants(program) == compiled
+    wide = replay(config.noise, padded, nav0, config)
+    assert np.abs(np.asarray(wide.p_n) - np.asarray(narrow.p_n)).max() < 1e-9
     assert np.all(np.isfinite(np.asarray(out.p_n)))
     assert float(np.linalg.norm(np.asarray(out.p_n[-1]) - np.asarray(nav1.p_n))) > 0.1

@@ -1,0 +1,120 @@
+"""The update against textbook forms: zero-velocity and zero-motion Jacobians against autodiff
+(their signs), and the information-form MSCKF update against the stacked, QR-compressed Kalman
+update with the Joseph form."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot
+from msckf_jax.core.state import BA, BG, IMU_DIM, VEL, initial_state, nav_state
+from msckf_jax.core.update import (
+    _information_update,
+    _null_space_terms,
+    apply_correction,
+    feature_blocks,
+    zero_motion_jacobian,
+    zero_motion_residual,
+    zero_velocity_jacobian,
+    zero_velocity_update,
+)
+from tests.helpers import assert_jacobian, null_space_rows
+
+GRAVITY = 9.81
+
+
+def _nav(rng):
+    return nav_state(0.0, np.asarray(quat_from_rotvec(jnp.asarray(rng.normal(size=3)))),
+                     rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 0.01,
+                     rng.normal(size=3) * 0.1)
+
+
+def _truth(nav, dx):
+    """The true state for the estimate ``nav`` and error ``dx`` (estimate = truth + error;
+    ``R_est = (I - [phi x]) R_true``; biases: true = estimated + error)."""
+    return nav._replace(q_nb=quat_mul(quat_from_rotvec(dx[0:3]), nav.q_nb),
+                        v_n=nav.v_n - dx[3:6], p_n=nav.p_n - dx[6:9],
+                        bg_b=nav.bg_b + dx[9:12], ba_b=nav.ba_b + dx[12:15])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_zero_motion_jacobian_matches_autodiff(seed):
+    """At rest the IMU means are ``h(truth) = [bg, ba + R_nb^T g_up]``; r = h(truth) - h(est)."""
+    nav = _nav(np.random.default_rng(seed))
+    zero = jnp.zeros(3)
+
+    def expected_means(dx):
+        return -zero_motion_residual(_truth(nav, dx), zero, zero, GRAVITY)
+
+    H = zero_motion_jacobian(nav, GRAVITY)
+    jac = assert_jacobian(H, expected_means, jnp.zeros(IMU_DIM), atol=1e-12)
+    assert np.abs(H.at[3:6, 0:3].multiply(-1) - jac).max() > 1.0  # the other sign is caught
+    # and the residual of the truth's own means is zero
+    means = expected_means(jnp.zeros(IMU_DIM))
+    assert np.allclose(zero_motion_residual(nav, means[:3], means[3:], GRAVITY), 0, atol=1e-15)
+
+
+def test_zero_velocity_jacobian_matches_autodiff():
+    nav = _nav(np.random.default_rng(4))
+    H = zero_velocity_jacobian(IMU_DIM)
+    jac = assert_jacobian(H, lambda dx: _truth(nav, dx).v_n, jnp.zeros(IMU_DIM), atol=1e-15)
+    assert np.array_equal(jac[:, VEL], -np.eye(3)) and not np.any(H[:, BG]) and not np.any(H[:, BA])
+
+
+def test_zero_velocity_update_is_gated(config):
+    state = initial_state(nav_state(0.0, [1.0, 0, 0, 0], [0.0, 0, 0], [0, 0, 0]), config.noise,
+                          config.filter.max_clones, config.filter.max_features)
+    slow = state._replace(nav=state.nav._replace(v_n=jnp.array([0.02, 0.0, 0.0])))
+    out, applied = zero_velocity_update(slow, config.noise)
+    assert bool(applied) and np.linalg.norm(out.nav.v_n) < 0.01
+    fast = state._replace(nav=state.nav._replace(v_n=jnp.array([0.3, 0.0, 0.0])))
+    out, applied = zero_velocity_update(fast, config.noise)  # 6 sigma of the 0.05 m/s prior
+    assert not bool(applied) and np.array_equal(out.nav.v_n, fast.nav.v_n)
+
+
+def _window_state(config, rng, N):
+    state = initial_state(_nav(rng), config.noise, N, 4)
+    q_nc = jnp.stack([quat_from_rotvec(jnp.asarray(rng.normal(size=3) * 0.1)) for _ in range(N)])
+    p_nc = jnp.asarray(np.linspace(0, 1.0, N)[:, None] * [1.0, 0.2, 0.1])
+    n = IMU_DIM + 6 * N
+    B = rng.normal(size=(n, n))
+    P = 1e-4 * B @ B.T / n + 1e-6 * np.eye(n)
+    clones = state.clones._replace(q_nc=q_nc, p_nc=p_nc, valid=jnp.ones(N, bool),
+                                   frame=jnp.arange(N, dtype=jnp.int32))
+    return state._replace(clones=clones, P=jnp.asarray(P))
+
+
+def test_information_update_equals_stacked_qr_kalman_joseph(config):
+    rng = np.random.default_rng(5)
+    N, sigma2 = 6, (1.0 / 458.0) ** 2
+    state = _window_state(config, rng, N)
+    c = state.clones
+    blocks = []
+    for _ in range(10):
+        p_f = jnp.asarray(rng.uniform([-1, -1, 3], [1, 1, 6]))
+        p_c = np.einsum("iba,ib->ia", np.asarray(quat_to_rot(c.q_nc)), p_f - c.p_nc)
+        xy = p_c[:, :2] / p_c[:, 2:] + rng.normal(size=(N, 2)) * 2e-3
+        obs = jnp.asarray(rng.random(N) < 0.8).at[:3].set(True)
+        blocks.append(feature_blocks(p_f, jnp.asarray(xy), obs, c.q_nc, c.p_nc))
+    P_cc = state.P[IMU_DIM:, IMU_DIM:]
+    terms = [_null_space_terms(b, P_cc, sigma2) for b in blocks]
+    A_cc = sum(t[0] for t in terms) / sigma2
+    b_c = sum(t[1] for t in terms) / sigma2
+    got = _information_update(state, A_cc, b_c)
+    # textbook: stack the projected rows over the full state, QR-compress, Kalman, Joseph
+    rows = [null_space_rows(b) for b in blocks]
+    H0 = np.vstack([np.hstack([np.zeros((len(r0), IMU_DIM)), H]) for H, r0 in rows])
+    r0 = np.concatenate([r0 for _, r0 in rows])
+    Q1, R1 = np.linalg.qr(H0)
+    H, r = R1, Q1.T @ r0
+    P = np.asarray(state.P)
+    R = sigma2 * np.eye(len(r))
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    I_KH = np.eye(len(P)) - K @ H
+    P_ref = I_KH @ P @ I_KH.T + K @ R @ K.T
+    ref = apply_correction(state._replace(P=jnp.asarray(P_ref)), jnp.asarray(K @ r))
+    assert len(r0) > len(r) == len(P)  # the compression did reduce the rows
+    assert np.abs(np.asarray(got.P) - P_ref).max() < 1e-10 * np.abs(P_ref).max()
+    for a, b in zip((got.nav.q_nb, got.nav.v_n, got.clones.p_nc), (ref.nav.q_nb, ref.nav.v_n,
+                                                                  ref.clones.p_nc)):
+        assert np.abs(np.asarray(a) - np.asarray(b)).max() < 1e-10
