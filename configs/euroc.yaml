@@ -14,7 +14,8 @@ camera:
 imu:
   rate_hz: 200.0
   gravity: 9.81            # m/s^2
-  max_gap_s: 0.05          # s
+  max_gap_s: 0.05          # s, longer IMU gaps are propagated across with a warning
+  max_bridge_s: 1.0        # s, longer ones restart the filter on their far side
 topics:
   imu: /imu0
   image: /cam0/image_raw

@@ -81,7 +81,8 @@ class ImuConfig:
 
     rate_hz: float  # nominal sample rate
     gravity: float  # m/s^2, magnitude of g_n = [0, 0, -gravity]
-    max_gap_s: float  # s, longest tolerated gap between two IMU samples
+    max_gap_s: float  # s, a longer gap between two IMU samples is bridged with a warning
+    max_bridge_s: float  # s, a longer gap is not bridged: the filter restarts after it
 
 
 @dataclasses.dataclass(frozen=True)

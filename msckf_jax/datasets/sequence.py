@@ -45,8 +45,9 @@ class Sequence(Protocol):
     def groundtruth(self) -> GroundTruth | None: ...
 
 
-def check_imu(imu: ImuSamples, source: str, max_gap_s: float) -> ImuSamples:
-    """``imu`` if finite, strictly increasing and without gaps over ``max_gap_s``."""
+def check_imu(imu: ImuSamples, source: str) -> ImuSamples:
+    """``imu`` if finite and strictly increasing; `InputError` naming the sample otherwise.
+    (Gaps are the filter's to bridge: `msckf_jax.pipeline.online.run_frames`.)"""
     if len(imu.t) < 2:
         raise InputError(f"{source}: fewer than two IMU samples")
     bad = ~np.all(np.isfinite(np.column_stack([imu.t, imu.gyro_b, imu.accel_b])), axis=1)
@@ -58,8 +59,4 @@ def check_imu(imu: ImuSamples, source: str, max_gap_s: float) -> ImuSamples:
         k = int(np.argmax(dt <= 0)) + 1
         what = "duplicated" if dt[k - 1] == 0 else "out of order"
         raise InputError(f"{source}: IMU timestamp {what} at sample {k} (t = {imu.t[k]:.6f} s)")
-    if np.any(dt > max_gap_s):
-        k = int(np.argmax(dt > max_gap_s))
-        raise InputError(f"{source}: IMU gap of {dt[k]:.3f} s after t = {imu.t[k]:.6f} s "
-                         f"(limit imu.max_gap_s = {max_gap_s} s)")
     return imu

@@ -21,7 +21,13 @@ from msckf_jax.datasets.sequence import ImuSamples, Sequence
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
-from msckf_jax.pipeline.planning import frame_chunks, frames_by_index, imu_window, planner_for
+from msckf_jax.pipeline.planning import (
+    frame_chunks,
+    frames_by_index,
+    imu_gaps,
+    imu_window,
+    planner_for,
+)
 
 
 class RunResult(NamedTuple):
@@ -36,6 +42,7 @@ class RunResult(NamedTuple):
     too_short: int  # due features not used: too few observations
     over_capacity: int  # due features not used: more than the update capacity in a frame
     resets: int  # times the filter diverged and was reset
+    imu_restarts: int  # times an IMU gap over imu.max_bridge_s restarted the filter
     wall_s: float  # s, wall time of the loop
 
 
@@ -91,7 +98,10 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     ``observe(k, state) -> (ids, xy)``: the features of frame ``k``, given the filter state
     propagated to its time. ``progress(t, nav)`` is called once per frame with its estimate;
     ``warn(message)`` when the filter diverges and is reset (re-initialized at its last finite
-    estimate with the initial covariance and an empty window).
+    estimate with the initial covariance and an empty window), and at each IMU gap over
+    ``imu.max_gap_s``: one up to ``imu.max_bridge_s`` is propagated across (the covariance
+    grows with it), after a longer one the filter restarts from its last estimate (the frames
+    inside the gap are skipped).
     """
     noise = config.noise if noise is None else noise
     fcfg = config.filter
@@ -99,14 +109,39 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     state, plans = filt.init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
     out_t, out_p, out_q, out_v, out_s, reports = [], [], [], [], [], []
-    too_short, over_capacity, resets, gated_streak = 0, 0, 0, 0
+    too_short, over_capacity, resets, restarts, gated_streak = 0, 0, 0, 0, 0
     good_nav = jax.device_get(nav0)
     t_now = float(nav0.t)
+    gaps = [g for g in imu_gaps(imu, config.imu.max_gap_s) if g[0] >= t_now]
+    warn = warn or _stderr
+
+    def propagate(state, t0, t1):
+        for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame):
+            state = filt.propagate(state, chunk, noise)
+        return state
+
     start = time.perf_counter()
     for k in range(first, len(frame_t)):
         t_frame = float(frame_t[k])
-        for chunk in frame_chunks(imu, t_now, t_frame, fcfg.max_imu_per_frame):
-            state = filt.propagate(state, chunk, noise)
+        while gaps and gaps[0][0] < t_frame:
+            (t_gap, t_end), gaps = gaps[0], gaps[1:]
+            if t_end - t_gap <= config.imu.max_bridge_s:
+                warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s: propagated "
+                     "across it")
+                continue
+            warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s, over "
+                 f"imu.max_bridge_s = {config.imu.max_bridge_s} s: the filter restarts after it")
+            nav = jax.device_get(propagate(state, t_now, t_gap).nav)
+            state = filt.init(nav._replace(t=t_end), noise)
+            plans, gated_streak = planner_for(config), 0
+            t_now, restarts = t_end, restarts + 1
+        if t_frame < t_now:
+            continue  # inside a gap the filter restarted after
+        if t_frame > imu.t[-1]:
+            warn(f"{len(frame_t) - k} frames after the last IMU sample (t = {imu.t[-1]:.3f} s) "
+                 "skipped")
+            break
+        state = propagate(state, t_now, t_frame)
         t_now = t_frame
         plan, stats = plans.plan(*observe(k, state),
                                  imu_window(imu, t_frame, fcfg.zupt_window_s))
@@ -119,8 +154,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         if diverged is not None:
             resets += 1
             good_nav = good_nav if diverged.kind.restart_from_previous_frame else nav
-            (warn or _stderr)(f"filter diverged at frame {k} (t = {t_frame:.3f} s): "
-                              f"{diverged.message}; reset")
+            warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
+                 "reset")
             state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
             nav, P_imu = jax.device_get((state.nav, state.P[:15, :15]))
         good_nav = nav
@@ -135,7 +170,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     wall = time.perf_counter() - start
     stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
     return RunResult(np.asarray(out_t), np.asarray(out_p), np.asarray(out_q), np.asarray(out_v),
-                     np.asarray(out_s), stacked, too_short, over_capacity, resets, wall)
+                     np.asarray(out_s), stacked, too_short, over_capacity, resets, restarts,
+                     wall)
 
 
 def _stderr(message: str) -> None:

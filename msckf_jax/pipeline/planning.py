@@ -211,6 +211,12 @@ def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int) -> l
     return chunks
 
 
+def imu_gaps(imu: ImuSamples, max_gap_s: float) -> list[tuple[float, float]]:
+    """``(t_start, t_end)`` (s) of each interval between two IMU samples over ``max_gap_s``."""
+    k = np.flatnonzero(np.diff(imu.t) > max_gap_s)
+    return [(float(imu.t[i]), float(imu.t[i + 1])) for i in k]
+
+
 def frame_chunks(imu: ImuSamples, t0: float, t1: float, capacity: int) -> list[ImuChunk]:
     """`imu_chunks` of the samples around ``[t0, t1]`` (s): the IMU from one frame to the next."""
     lo = max(int(np.searchsorted(imu.t, t0)) - 1, 0)

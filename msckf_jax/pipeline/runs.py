@@ -38,11 +38,20 @@ class Run(NamedTuple):
     gt: GroundTruth | None  # the ground truth used, if any
 
 
-def execute(config: Config, imu: ImuSamples, frame_t, observe, gt, gt_source, init: str,
-            out_dir, show_progress: bool = True) -> Run:
+def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, gt_source,
+            init: str, out_dir, show_progress: bool = True) -> Run:
     """The filter over ``frame_t`` with ``observe`` (see `run_frames`), a TUM trajectory
-    written as it goes, a progress bar and the run's metrics (ATE when ``gt`` is given)."""
-    nav0 = start_state(init, imu, float(frame_t[0]), gt, gt_source, config)
+    written as it goes, a progress bar and the run's metrics (ATE when ``gt`` is given).
+    Frames before the first IMU sample are skipped with a warning. ``source``: the input's
+    name, for messages."""
+    first = int(np.searchsorted(frame_t, imu.t[0]))
+    if first == len(frame_t):
+        raise InputError(f"{source}: no image after the first IMU sample "
+                         f"(t = {imu.t[0]:.3f} s)")
+    if first > 0:
+        print(f"msckf-jax: warning: {source}: {first} frames before the first IMU sample "
+              f"(t = {imu.t[0]:.3f} s) skipped", file=sys.stderr)
+    nav0 = start_state(init, imu, float(frame_t[first]), gt, gt_source, config)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n_frames = int(np.sum(frame_t >= float(nav0.t) - 1e-9))
@@ -73,6 +82,7 @@ def execute(config: Config, imu: ImuSamples, frame_t, observe, gt, gt_source, in
         "features_dropped_capacity": int(result.over_capacity),
         "zero_velocity_frames": int(r.still.sum()),
         "divergence_resets": int(result.resets),
+        "imu_gap_restarts": int(result.imu_restarts),
         "mean_nis_per_dof": float(r.nis.sum() / max(int(r.dof.sum()), 1)),
         "init": init,
     }
@@ -92,11 +102,11 @@ def replay_tracks(tracks_path, config_path=None, gt_path=None, init="gt", out_di
     """The backend over a feature-track file; writes trajectory.txt, metrics.json."""
     config = load_config(config_path or default_config_path())
     tracks = load_tracks(tracks_path)
-    imu = check_imu(tracks.imu(), str(tracks_path), config.imu.max_gap_s)
+    imu = check_imu(tracks.imu(), str(tracks_path))
     gt = load_groundtruth(gt_path) if gt_path else None
     frames = frames_by_index(tracks)
-    run = execute(config, imu, tracks.frame_t, lambda k, state: frames[k], gt, gt_path, init,
-                  out_dir, show_progress)
+    run = execute(config, str(tracks_path), imu, tracks.frame_t, lambda k, state: frames[k], gt,
+                  gt_path, init, out_dir, show_progress)
     return write_metrics(run, out_dir)
 
 
@@ -114,7 +124,7 @@ def run_dataset(dataset, config_path=None, gt_path=None, init="static", out_dir=
     metrics.json (with the time split between reading, frontend and backend)."""
     config = load_config(config_path or default_config_path())
     sequence = open_sequence(dataset, config)
-    imu = check_imu(sequence.imu(), sequence.source, config.imu.max_gap_s)
+    imu = check_imu(sequence.imu(), sequence.source)
     gt = load_groundtruth(gt_path) if gt_path else sequence.groundtruth()
     frame_t = sequence.frame_times()
     if np.any(np.diff(frame_t) <= 0):
@@ -127,8 +137,8 @@ def run_dataset(dataset, config_path=None, gt_path=None, init="static", out_dir=
               "the filter propagates across them", file=sys.stderr)
     frontend = OnlineFrontend(sequence, config)
     start = time.perf_counter()
-    run = execute(config, imu, frame_t, frontend, gt, gt_path or sequence.source, init, out_dir,
-                  show_progress)
+    run = execute(config, sequence.source, imu, frame_t, frontend, gt,
+                  gt_path or sequence.source, init, out_dir, show_progress)
     total = time.perf_counter() - start
     run.metrics["seconds"] = {
         "reading": round(frontend.seconds["read"], 3),

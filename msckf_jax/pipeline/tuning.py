@@ -178,7 +178,7 @@ def tune_tracks(tracks_path, loss_kind: str, gt_path=None, config_path=None, ste
     the ground truth at the first frame when ``gt_path`` is given, else static."""
     config = load_config(config_path or default_config_path())
     tracks = load_tracks(tracks_path)
-    imu = check_imu(tracks.imu(), str(tracks_path), config.imu.max_gap_s)
+    imu = check_imu(tracks.imu(), str(tracks_path))
     gt = load_groundtruth(gt_path) if gt_path else None
     if loss_kind == "ate" and gt is None:
         raise InputError("--loss ate needs ground truth (--gt)")

@@ -97,13 +97,33 @@ def test_wrong_image_size(asl, tmp_path, config, capsys):
      "IMU sample 100"),
     (lambda rows: rows.__setitem__(50, rows[49]), "IMU timestamp duplicated at sample 50"),
     (lambda rows: rows.__setitem__(60, rows[70]), "IMU timestamp out of order"),
-    (lambda rows: rows.__delitem__(slice(300, 340)), "IMU gap of 0.205 s"),
 ])
 def test_bad_imu(asl, tmp_path, capsys, edit, fragment):
     path, header, rows = _imu_rows(asl)
     edit(rows)
     path.write_text("\n".join([header, *rows]) + "\n")
     _expect_error(capsys, _run(asl, tmp_path / "o"), str(asl), fragment)
+
+
+@pytest.mark.parametrize("cut,warning,frames,restarts", [
+    (slice(500, 541), "IMU gap of 0.210 s after t = 1403715275.757 s: propagated across it", 7, 0),
+    (slice(560, 801), "over imu.max_bridge_s = 1.0 s: the filter restarts after it", 3, 1),
+    (slice(0, 80), "1 frames before the first IMU sample (t = 1403715273.662 s) skipped", 6, 0),
+])
+def test_imu_gaps_are_bridged_or_restart_the_filter(asl, tmp_path, capsys, cut, warning, frames,
+                                                    restarts):
+    """A 0.21 s gap is propagated across, a 1.21 s one restarts the filter after it (the four
+    frames inside it are skipped), images before the first IMU sample are skipped: the run
+    goes on in each case. (12 frames 0.4 s apart; static initialization takes the first 2 s.)"""
+    path, header, rows = _imu_rows(asl)
+    del rows[cut]
+    path.write_text("\n".join([header, *rows]) + "\n")
+    assert _run(asl, tmp_path / "o") == 0
+    assert warning in capsys.readouterr().err
+    metrics = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    traj = np.loadtxt(tmp_path / "o" / "trajectory.txt")
+    assert metrics["frames"] == len(traj) == frames and metrics["imu_gap_restarts"] == restarts
+    assert np.all(np.isfinite(traj)) and np.linalg.norm(traj[:, 1:4], axis=1).max() < 0.1
 
 
 def test_dropped_and_black_frames_coast(asl, tmp_path, capsys):
