@@ -16,6 +16,7 @@ from tqdm import tqdm
 from msckf_jax.config import default_config_path, load_config
 from msckf_jax.core.camera import camera_from_config
 from msckf_jax.datasets.euroc import image_index, read_image, read_imu
+from msckf_jax.datasets.files import ns_to_s
 from msckf_jax.datasets.tracks import TrackSequence, write_tracks
 from msckf_jax.errors import NotStillError
 from msckf_jax.frontend.prediction import camera_rotation, gyro_rotation_b
@@ -65,8 +66,8 @@ def run(args) -> int:
     tracker_config = TrackerConfig(max_features=config.filter.max_features)
     images = image_index(dataset)
     imu_ns, gyro_b, accel_b = read_imu(dataset)
-    t_frames_s = np.array([t for t, _ in images]) * 1e-9
-    t_imu_s = imu_ns * 1e-9
+    t_frames_s = ns_to_s([t for t, _ in images])
+    t_imu_s = ns_to_s(imu_ns)
     t0_s, t_end_s = float(t_frames_s[0]), float(t_frames_s[-1])
     in_span = (t_imu_s >= t0_s) & (t_imu_s <= t_end_s)
     gyro_bias_b = _static_gyro_bias(t_imu_s, gyro_b, accel_b, t0_s, config.static_init)

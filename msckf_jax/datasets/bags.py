@@ -26,6 +26,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
 from msckf_jax.config import TopicsConfig
+from msckf_jax.datasets.files import seconds
 from msckf_jax.datasets.sequence import Frame, ImuSamples, Sequence
 from msckf_jax.errors import InputError
 
@@ -44,8 +45,8 @@ READ_ERRORS = (  # what a damaged bag raises; OSError: bz2 chunks, RuntimeError:
 
 
 def stamp_s(header) -> float:
-    """A ``std_msgs/Header`` stamp in seconds."""
-    return header.stamp.sec + header.stamp.nanosec * 1e-9
+    """A ``std_msgs/Header`` stamp in seconds (`seconds`: as an ASL folder's nanoseconds)."""
+    return float(seconds(header.stamp.sec, header.stamp.nanosec))
 
 
 def split_stamp(t_s: float) -> tuple[int, int]:

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from msckf_jax.datasets.files import existing_file
+from msckf_jax.datasets.files import existing_file, ns_to_s
 from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth
 from msckf_jax.datasets.sequence import Frame, ImuSamples
 from msckf_jax.errors import InputError
@@ -86,14 +86,14 @@ class EurocSequence:
 
     def imu(self) -> ImuSamples:
         t_ns, gyro_b, accel_b = read_imu(self.root)
-        return ImuSamples(t_ns * 1e-9, gyro_b, accel_b)
+        return ImuSamples(ns_to_s(t_ns), gyro_b, accel_b)
 
     def frame_times(self) -> np.ndarray:
-        return np.array([t for t, _ in self._index]) * 1e-9
+        return ns_to_s([t for t, _ in self._index])
 
     def frames(self) -> Iterator[Frame]:
         for t_ns, path in self._index:
-            yield Frame(t_ns * 1e-9, read_image(path), str(path))
+            yield Frame(float(ns_to_s(t_ns)), read_image(path), str(path))
 
     def groundtruth(self) -> GroundTruth | None:
         return load_groundtruth(self._gt_path) if self._gt_path.is_file() else None

@@ -16,10 +16,13 @@ from msckf_jax.datasets.bags import (
     BagSequence,
     image_message,
     raw_to_grey,
+    split_stamp,
+    stamp_s,
     write_ros1_bag,
     write_ros2_bag,
 )
 from msckf_jax.datasets.euroc import EurocSequence
+from msckf_jax.datasets.files import ns_to_s
 from msckf_jax.errors import InputError
 
 
@@ -191,3 +194,18 @@ def test_simulate_writes_the_bag(config, tmp_path):
     for got, want in zip(bag.frames(), asl.frames(), strict=True):
         np.testing.assert_array_equal(got.image, want.image)
     assert _simulate(["--out", str(tmp_path), "--bag"]) == 2  # --bag needs images
+
+
+def test_stamps_convert_like_the_asl_nanoseconds():
+    """A header stamp and the same stamp as EuRoC nanoseconds give the same float seconds, and
+    seconds written back to a stamp read back bit for bit."""
+    rng = np.random.default_rng(7)
+    t_ns = 1403715273262142976 + rng.integers(0, 10**11, 500)
+    sec, nanosec = np.divmod(t_ns, 10**9)
+    t_s = ns_to_s(t_ns)
+    stamp = argparse.Namespace
+    for k in range(len(t_ns)):
+        header = stamp(stamp=stamp(sec=int(sec[k]), nanosec=int(nanosec[k])))
+        assert stamp_s(header) == t_s[k]
+        s, ns = split_stamp(t_s[k])
+        assert stamp_s(stamp(stamp=stamp(sec=s, nanosec=ns))) == t_s[k]
