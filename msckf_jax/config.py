@@ -115,6 +115,7 @@ class FilterConfig:
     max_depth: float  # m, farthest accepted feature depth
     min_parallax_deg: float  # deg, smallest accepted angle between two observing rays
     max_reprojection_px: float  # px, largest reprojection error of a triangulated observation
+    fej: bool  # first-estimate Jacobians (transition and measurement), for consistency
     zupt_max_disparity_px: float  # px, median feature motion below which a frame may be still
     zupt_window_s: float  # s, IMU samples before a frame that the zero-motion test averages
     zupt_noise_multiplier: float  # IMU noise densities times this in the zero-motion test

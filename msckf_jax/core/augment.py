@@ -37,6 +37,8 @@ def augment(state: FilterState, slot, frame, R_bc, p_bc) -> FilterState:
     clones = c._replace(
         q_nc=c.q_nc.at[slot].set(q_nc),
         p_nc=c.p_nc.at[slot].set(p_nc),
+        q_nc_fej=c.q_nc_fej.at[slot].set(q_nc),
+        p_nc_fej=c.p_nc_fej.at[slot].set(p_nc),
         frame=c.frame.at[slot].set(frame),
         valid=c.valid.at[slot].set(True),
     )

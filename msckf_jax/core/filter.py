@@ -42,7 +42,7 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
         return initial_state(nav, noise, fcfg.max_clones, fcfg.max_features)
 
     def propagate(state, chunk, noise):
-        return ins.propagate(state, chunk, noise, gravity)
+        return ins.propagate(state, chunk, noise, gravity, fcfg.fej)
 
     def on_frame(state: FilterState, plan: FramePlan, noise):
         still, _ = zero_motion_test(state, plan.gyro_mean_b, plan.accel_mean_b, plan.window_s,

@@ -105,6 +105,24 @@ def transition_matrix(nav: NavState, dt, gyro_b, accel_b, noise) -> jnp.ndarray:
     return Phi
 
 
+def transition_matrix_fej(nav_fej: NavState, nav_next: NavState, dt, gyro_b, accel_b, noise,
+                          gravity: float) -> jnp.ndarray:
+    """``Phi`` of a step that ended at ``nav_next``, at the first estimate ``nav_fej`` of its
+    start (first-estimate Jacobians; Huang, Mourikis and Roumeliotis).
+
+    The attitude enters through ``R_nb`` of ``nav_fej`` and the attitude-to-velocity and
+    -position blocks through the first estimates' change, ``[(v' - v - g dt) x]`` and
+    ``[(p' - p - v dt - g dt^2 / 2) x]``, so that ``Phi`` maps the unobservable directions
+    (global position, yaw) at ``nav_fej`` onto those at ``nav_next`` exactly. With
+    ``nav_fej`` the step's own start it equals `transition_matrix`.
+    """
+    Phi = transition_matrix(nav_fej, dt, gyro_b, accel_b, noise)
+    g_n = gravity_n(gravity)
+    dv_n = nav_next.v_n - nav_fej.v_n - g_n * dt
+    dp_n = nav_next.p_n - nav_fej.p_n - nav_fej.v_n * dt - 0.5 * g_n * dt**2
+    return Phi.at[VEL, ATT].set(skew(dv_n)).at[POS, ATT].set(skew(dp_n))
+
+
 def discrete_noise(Phi, nav: NavState, dt, accel_b, noise) -> jnp.ndarray:
     """Trapezoidal ``Q_d`` (15x15, PSD) over a step of ``dt`` s."""
     R_nb = quat_to_rot(nav.q_nb)
@@ -117,22 +135,36 @@ def _symmetrize(P):
     return 0.5 * (P + P.T)
 
 
-def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float) -> FilterState:
-    """Propagate the nominal state and covariance through the intervals of ``chunk``."""
+def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float,
+              fej: bool = False) -> FilterState:
+    """Propagate the nominal state and covariance through the intervals of ``chunk``.
+
+    ``fej``: the transition of each step at the first estimate of its start
+    (`transition_matrix_fej`); only the chunk's first step can differ, as updates come between
+    chunks. The propagated state is its own first estimate (``state.nav_fej``)."""
 
     def step(carry, sample):
-        nav, P_ii, Phi_acc = carry
+        nav, nav_fej, P_ii, Phi_acc = carry
         dt, gyro_b, accel_b = sample
-        Phi = transition_matrix(nav, dt, gyro_b, accel_b, noise)
-        P_ii = Phi @ P_ii @ Phi.T + discrete_noise(Phi, nav, dt, accel_b, noise)
-        nav = mechanize(nav, dt, gyro_b, accel_b, noise, gravity)
-        return (nav, _symmetrize(P_ii), Phi @ Phi_acc), None
+        nav_next = mechanize(nav, dt, gyro_b, accel_b, noise, gravity)
+        if fej:
+            lin = nav_fej._replace(bg_b=nav.bg_b, ba_b=nav.ba_b)  # biases: the estimate used
+            moved = dt > 0  # padding (dt = 0) leaves everything as it is
+            Phi = jnp.where(moved, transition_matrix_fej(lin, nav_next, dt, gyro_b, accel_b,
+                                                         noise, gravity), jnp.eye(IMU_DIM))
+            nav_fej = jax.tree_util.tree_map(lambda a, b: jnp.where(moved, a, b), nav_next,
+                                             nav_fej)
+        else:
+            lin, nav_fej = nav, nav_next
+            Phi = transition_matrix(nav, dt, gyro_b, accel_b, noise)
+        P_ii = Phi @ P_ii @ Phi.T + discrete_noise(Phi, lin, dt, accel_b, noise)
+        return (nav_next, nav_fej, _symmetrize(P_ii), Phi @ Phi_acc), None
 
     P = state.P
-    carry0 = (state.nav, P[:IMU_DIM, :IMU_DIM], jnp.eye(IMU_DIM))
-    (nav, P_ii, Phi_acc), _ = jax.lax.scan(step, carry0, chunk)
+    carry0 = (state.nav, state.nav_fej, P[:IMU_DIM, :IMU_DIM], jnp.eye(IMU_DIM))
+    (nav, nav_fej, P_ii, Phi_acc), _ = jax.lax.scan(step, carry0, chunk)
     P_ic = Phi_acc @ P[:IMU_DIM, IMU_DIM:]
     P = P.at[:IMU_DIM, :IMU_DIM].set(P_ii)
     P = P.at[:IMU_DIM, IMU_DIM:].set(P_ic)
     P = P.at[IMU_DIM:, :IMU_DIM].set(P_ic.T)
-    return state._replace(nav=nav, P=P)
+    return state._replace(nav=nav, nav_fej=nav_fej, P=P)

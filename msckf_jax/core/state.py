@@ -38,6 +38,8 @@ class CloneWindow(NamedTuple):
 
     q_nc: jnp.ndarray  # (N, 4) camera -> nav
     p_nc: jnp.ndarray  # (N, 3) m, camera origin in n
+    q_nc_fej: jnp.ndarray  # (N, 4) first estimate of q_nc (when cloned), for the Jacobians
+    p_nc_fej: jnp.ndarray  # (N, 3) m, first estimate of p_nc
     frame: jnp.ndarray  # (N,) int, frame index of the clone (-1 when empty)
     valid: jnp.ndarray  # (N,) bool
 
@@ -53,6 +55,7 @@ class FilterState(NamedTuple):
     """Everything the filter carries from one step to the next."""
 
     nav: NavState
+    nav_fej: NavState  # the IMU state's first estimate: as propagated, before any update
     clones: CloneWindow
     P: jnp.ndarray  # (15 + 6N, 15 + 6N) error-state covariance
     tracks: TrackTable
@@ -108,9 +111,12 @@ def nav_state(t, q_nb, v_n, p_n, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)) -> 
 def empty_window(max_clones: int) -> CloneWindow:
     """A window with every slot empty."""
     n = max_clones
+    identity = jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 1))
     return CloneWindow(
-        q_nc=jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 1)),
+        q_nc=identity,
         p_nc=jnp.zeros((n, 3)),
+        q_nc_fej=identity,
+        p_nc_fej=jnp.zeros((n, 3)),
         frame=jnp.full(n, -1, dtype=jnp.int32),
         valid=jnp.zeros(n, dtype=bool),
     )
@@ -133,4 +139,5 @@ def initial_state(nav: NavState, noise, max_clones: int, max_features: int) -> F
     """Filter state with an empty window, no tracks, and the configured initial uncertainty."""
     tracks = TrackTable(jnp.zeros((max_features, max_clones, 2)),
                         jnp.zeros((max_features, max_clones), dtype=bool))
-    return FilterState(nav, empty_window(max_clones), initial_covariance(noise, max_clones), tracks)
+    return FilterState(nav, nav, empty_window(max_clones), initial_covariance(noise, max_clones),
+                       tracks)

@@ -132,6 +132,10 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + axis_n)
     obs = obs & usable[:, None]
     blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs)
+    if fcfg.fej:  # residuals at the estimates, Jacobians at the clones' first estimates
+        first = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc_fej, c.p_nc_fej))(
+            p_f_n, xy, obs)
+        blocks = first._replace(r=blocks.r)
     # an unusable feature has H_f = 0, whose F = H_f^T H_f is singular (NaN, also in gradients):
     # give it a full-rank stand-in; its weight, NIS and log det are masked, so no result changes
     stand_in = jnp.zeros(blocks.H_f.shape[1:]).at[0, :, :2].set(jnp.eye(2)).at[1, 0, 2].set(1.0)

@@ -171,3 +171,39 @@ def test_propagated_covariance_gradients_match_finite_differences(config):
 
     x0 = jnp.log(jnp.asarray([getattr(config.noise, n) for n in names]))
     check_grads(log_det_P, (x0,), order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6)
+
+
+def _yaw_direction(nav: NavState) -> np.ndarray:
+    """The unobservable yaw direction of the error state at ``nav``: the error of an estimate
+    rotated by a small angle about gravity (z), ``[e_z, -e_z x v, -e_z x p, 0, 0]``."""
+    e_z = np.array([0.0, 0.0, 1.0])
+    return np.concatenate([e_z, -np.cross(e_z, nav.v_n), -np.cross(e_z, nav.p_n), np.zeros(6)])
+
+
+@pytest.mark.parametrize("seed", [21, 22])
+def test_first_estimate_transition_keeps_the_unobservable_directions(config, seed):
+    """`transition_matrix_fej` equals the exact transition when the first estimate is the
+    step's start, and maps the yaw and position directions at the first estimate exactly onto
+    those after the step when it is not (an update moved the state in between); the exact
+    transition at the updated state does not."""
+    rng = np.random.default_rng(seed)
+    noise = config.noise
+    first = _random_nav(rng)
+    gyro = jnp.asarray(rng.normal(size=3))
+    accel = jnp.asarray(rng.normal(size=3) * 3 + np.array([0, 0, GRAVITY]))
+    dt = 0.005
+    after = ins.mechanize(first, dt, gyro, accel, noise, GRAVITY)
+    same = ins.transition_matrix_fej(first, after, dt, gyro, accel, noise, GRAVITY)
+    assert np.abs(same - ins.transition_matrix(first, dt, gyro, accel, noise)).max() < 1e-12
+    updated = first._replace(v_n=first.v_n + 0.3, p_n=first.p_n - 0.2,
+                             q_nb=quat_mul(quat_from_rotvec(jnp.array([0.02, -0.01, 0.03])),
+                                           first.q_nb))
+    after = ins.mechanize(updated, dt, gyro, accel, noise, GRAVITY)
+    Phi = np.asarray(ins.transition_matrix_fej(first, after, dt, gyro, accel, noise, GRAVITY))
+    assert np.abs(Phi @ _yaw_direction(first) - _yaw_direction(after)).max() < 1e-12
+    for k in range(3):  # global translations
+        d = np.zeros(15)
+        d[6 + k] = 1.0
+        assert np.abs(Phi @ d - d).max() < 1e-15
+    exact = np.asarray(ins.transition_matrix(updated, dt, gyro, accel, noise))
+    assert np.abs(exact @ _yaw_direction(first) - _yaw_direction(after)).max() > 1e-4

@@ -118,3 +118,25 @@ def test_information_update_equals_stacked_qr_kalman_joseph(config):
     for a, b in zip((got.nav.q_nb, got.nav.v_n, got.clones.p_nc), (ref.nav.q_nb, ref.nav.v_n,
                                                                   ref.clones.p_nc)):
         assert np.abs(np.asarray(a) - np.asarray(b)).max() < 1e-10
+
+
+def test_measurement_jacobians_annihilate_the_unobservable_directions():
+    """At one linearization point (the clones' first estimates and the feature), moving every
+    clone and the feature by a global translation, or rotating them about gravity, changes no
+    predicted measurement: ``H_c N_c = H_f d_f`` per observation (``N_c``: the clone errors of
+    the move, estimate minus truth; ``d_f``: the feature's displacement). This is what the
+    first-estimate Jacobians keep across updates."""
+    rng = np.random.default_rng(6)
+    N = 5
+    q_nc = jnp.stack([quat_from_rotvec(jnp.asarray(rng.normal(size=3) * 0.2)) for _ in range(N)])
+    p_nc = jnp.asarray(rng.normal(size=(N, 3)))
+    p_f = jnp.asarray(rng.uniform([-1, -1, 3], [1, 1, 6]))
+    b = feature_blocks(p_f, jnp.zeros((N, 2)), jnp.ones(N, bool), q_nc, p_nc)
+    e_z = np.array([0.0, 0.0, 1.0])
+    for i in range(N):
+        # a small rotation about z: R_est = (I + [e_z x]) R, so phi = -e_z (R_est = (I - [phi x]) R)
+        yaw = b.H_c[i] @ np.concatenate([-e_z, np.cross(e_z, p_nc[i])])
+        assert np.abs(yaw - b.H_f[i] @ np.cross(e_z, p_f)).max() < 1e-12
+        shift = rng.normal(size=3)
+        assert np.abs(b.H_c[i] @ np.concatenate([np.zeros(3), shift])
+                      - b.H_f[i] @ shift).max() < 1e-12
