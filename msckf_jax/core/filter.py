@@ -54,18 +54,22 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
             state, rep = msckf_update(state, plan.update_rows, plan.update_valid, noise, fcfg,
                                       focal)
             tried = plan.update_valid
+            triangulated = tried & (rep.status == OK)
             report = FrameReport(
                 used=jnp.sum(rep.accepted),
-                gated=jnp.sum(tried & (rep.status == OK) & ~rep.accepted),
+                gated=jnp.sum(triangulated & ~rep.accepted),
                 failed=jnp.sum(tried & (rep.status != OK)),
                 nis=jnp.sum(jnp.where(rep.accepted, rep.nis, 0.0)),
                 dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
+                nis_all=jnp.sum(jnp.where(triangulated, rep.nis, 0.0)),
+                dof_all=jnp.sum(jnp.where(triangulated, rep.dof, 0)),
                 still=still,
                 logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
             )
         else:
             zero = jnp.zeros((), int)  # the dtype of the sums above
-            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, still, jnp.zeros(()))
+            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, jnp.zeros(()), zero,
+                                 still, jnp.zeros(()))
         state = clear_rows(state, plan.clear)
         state = jax.lax.cond(state.clones.valid[plan.slot],
                              lambda s: marginalize(s, plan.slot), lambda s: s, state)

@@ -93,6 +93,8 @@ class FrameReport(NamedTuple):
     failed: jnp.ndarray  # () features whose triangulation failed (status != OK)
     nis: jnp.ndarray  # () summed NIS of the fused features
     dof: jnp.ndarray  # () summed degrees of freedom of the fused features
+    nis_all: jnp.ndarray  # () summed NIS of every triangulated feature, gated ones too
+    dof_all: jnp.ndarray  # () their summed degrees of freedom
     still: jnp.ndarray  # () bool, a zero-velocity update was applied
     logdet: jnp.ndarray  # () summed log det S0 of the fused features (normalized image units)
 

@@ -125,13 +125,14 @@ def simulated_batch(config: Config, runs: int, duration_s: float, seed: int = 0)
 
 
 def batch_statistics(batch: SimulatedBatch, out: ReplayResult) -> MonteCarlo:
-    """`monte_carlo` statistics of a `replay_batch` result against the simulators' truth."""
+    """`monte_carlo` statistics of a `replay_batch` result against the simulators' truth; the
+    NIS over every triangulated feature, the gated ones too (the gate alone would bias it low)."""
     k = [np.searchsorted(sim.truth.t, np.asarray(t)) for sim, t in zip(batch.sims,
                                                                         batch.padded.t)]
     p_true = np.stack([sim.truth.p_n[i] for sim, i in zip(batch.sims, k)])
     q_true = np.stack([sim.truth.q_nb[i] for sim, i in zip(batch.sims, k)])
-    return monte_carlo(out.p_n, out.q_nb, out.P_imu, p_true, q_true, out.reports.nis,
-                       out.reports.dof)
+    return monte_carlo(out.p_n, out.q_nb, out.P_imu, p_true, q_true, out.reports.nis_all,
+                       out.reports.dof_all)
 
 
 def batch_monte_carlo(config: Config, runs: int, duration_s: float, seed: int = 0,

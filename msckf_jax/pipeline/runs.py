@@ -84,6 +84,7 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
         "divergence_resets": int(result.resets),
         "imu_gap_restarts": int(result.imu_restarts),
         "mean_nis_per_dof": float(r.nis.sum() / max(int(r.dof.sum()), 1)),
+        "mean_nis_per_dof_triangulated": float(r.nis_all.sum() / max(int(r.dof_all.sum()), 1)),
         "init": init,
     }
     if gt is not None:
