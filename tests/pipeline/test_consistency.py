@@ -18,11 +18,10 @@ def test_nees_within_bounds_in_every_10_s(config):
     n = min(len(r.t) for r in runs)
     pos = np.mean([r.position[:n] for r in runs], axis=0)
     att = np.mean([r.orientation[:n] for r in runs], axis=0)
-    bins = np.arange(0, n, 200)  # 10 s at 20 Hz
-    pos_bins, att_bins = (np.add.reduceat(x, bins) / np.diff(np.append(bins, n))
-                          for x in (pos, att))
+    n_bins = n // 200  # whole 10 s bins at 20 Hz
+    pos_bins, att_bins = (x[:200 * n_bins].reshape(n_bins, 200).mean(axis=1) for x in (pos, att))
     print(f"\n[consistency, {RUNS} runs x {DURATION_S:.0f} s] position NEES per 10 s "
           f"{np.round(pos_bins, 2)}, orientation {np.round(att_bins, 2)} (3 expected)")
-    assert len(bins) == 6
+    assert n_bins == 6
     assert np.all((0.5 * 3 <= pos_bins) & (pos_bins <= 2 * 3))
     assert np.all((0.5 * 3 <= att_bins) & (att_bins <= 2 * 3))
