@@ -21,11 +21,17 @@ def clone_jacobian(q_nb, p_bc) -> jnp.ndarray:
     return J.at[3:6, 6:9].set(jnp.eye(3))
 
 
-def augment(state: FilterState, slot, frame, R_bc, p_bc) -> FilterState:
-    """Clone the current camera pose into the empty window ``slot`` and grow P accordingly."""
+def augment(state: FilterState, slot, frame, R_bc, p_bc, fej: bool = False) -> FilterState:
+    """Clone the current camera pose into the empty window ``slot`` and grow P accordingly.
+
+    The clone's first estimate is the camera pose of the IMU state's first estimate (the pose
+    as propagated, before this frame's updates), as if cloned before them; with ``fej`` the
+    Jacobian `clone_jacobian` is taken there too, so the clone's unobservable directions are
+    those of the IMU state's."""
     nav = state.nav
     q_nc, p_nc = camera_pose(nav.q_nb, nav.p_n, R_bc, p_bc)
-    J = clone_jacobian(nav.q_nb, p_bc)
+    q_nc_fej, p_nc_fej = camera_pose(state.nav_fej.q_nb, state.nav_fej.p_n, R_bc, p_bc)
+    J = clone_jacobian((state.nav_fej if fej else nav).q_nb, p_bc)
     P = state.P
     start = jnp.asarray(clone_index(slot), jnp.int32)
     zero = jnp.zeros((), jnp.int32)
@@ -37,8 +43,8 @@ def augment(state: FilterState, slot, frame, R_bc, p_bc) -> FilterState:
     clones = c._replace(
         q_nc=c.q_nc.at[slot].set(q_nc),
         p_nc=c.p_nc.at[slot].set(p_nc),
-        q_nc_fej=c.q_nc_fej.at[slot].set(q_nc),
-        p_nc_fej=c.p_nc_fej.at[slot].set(p_nc),
+        q_nc_fej=c.q_nc_fej.at[slot].set(q_nc_fej),
+        p_nc_fej=c.p_nc_fej.at[slot].set(p_nc_fej),
         frame=c.frame.at[slot].set(frame),
         valid=c.valid.at[slot].set(True),
     )

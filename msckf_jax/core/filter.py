@@ -73,7 +73,7 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
         state = clear_rows(state, plan.clear)
         state = jax.lax.cond(state.clones.valid[plan.slot],
                              lambda s: marginalize(s, plan.slot), lambda s: s, state)
-        state = augment(state, plan.slot, plan.frame, R_bc, p_bc)
+        state = augment(state, plan.slot, plan.frame, R_bc, p_bc, fcfg.fej)
         state = record_observations(state, plan.slot, plan.xy, plan.seen)
         return state, report
 
