@@ -11,7 +11,7 @@ from msckf_jax.core import ins
 from msckf_jax.core.augment import augment
 from msckf_jax.core.state import FilterState, FramePlan, FrameReport, NavState, initial_state
 from msckf_jax.core.triangulate import OK
-from msckf_jax.core.update import msckf_update, zero_motion_test, zero_velocity_update
+from msckf_jax.core.update import msckf_update, try_zero_velocity
 from msckf_jax.core.window import clear_rows, marginalize, record_observations
 
 
@@ -45,11 +45,11 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
         return ins.propagate(state, chunk, noise, gravity, fcfg.fej)
 
     def on_frame(state: FilterState, plan: FramePlan, noise):
-        still, _ = zero_motion_test(state, plan.gyro_mean_b, plan.accel_mean_b, plan.window_s,
-                                    noise, gravity, fcfg.zupt_noise_multiplier)
-        state, still = jax.lax.cond(plan.still & still,
-                                    lambda s: zero_velocity_update(s, noise),
-                                    lambda s: (s, jnp.bool_(False)), state)
+        state, still = jax.lax.cond(  # the filter's tests only where the host saw a still frame
+            plan.still,
+            lambda s: try_zero_velocity(s, plan.gyro_mean_b, plan.accel_mean_b, plan.window_s,
+                                        noise, gravity, fcfg.zupt_noise_multiplier),
+            lambda s: (s, jnp.bool_(False)), state)
         if plan.update_rows.shape[0] > 0:
             state, rep = msckf_update(state, plan.update_rows, plan.update_valid, noise, fcfg,
                                       focal)

@@ -21,6 +21,7 @@ from msckf_jax.core.state import BA, BG, CLONE_DIM, IMU_DIM, POS, VEL, FilterSta
 from msckf_jax.core.triangulate import OK, triangulate
 
 Z95 = 1.6448536269514722  # standard normal 95 % quantile
+Z975 = 1.959963984540054  # standard normal 97.5 % quantile
 
 
 class FeatureBlocks(NamedTuple):
@@ -71,11 +72,21 @@ def projection_jacobian(p_c):
     ], -2)
 
 
-def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
-    """Residuals and Jacobians eq (32)-(36) for a point ``p_f_n`` in every slot."""
+def _in_cameras(p_f_n, q_nc, p_nc):
+    """``R_nc`` (N, 3, 3), ``d_n = p_f_n - p_nc`` (N, 3) and the point in each camera (N, 3)."""
     R_nc = quat_to_rot(q_nc)
     d_n = p_f_n - p_nc
-    p_c = jnp.einsum("iba,ib->ia", R_nc, d_n)
+    return R_nc, d_n, jnp.einsum("iba,ib->ia", R_nc, d_n)
+
+
+def feature_residuals(p_f_n, xy, obs, q_nc, p_nc):
+    """Residuals ``z - z_hat`` (N, 2) of a point ``p_f_n`` in every slot (zero where unobserved)."""
+    return (xy - project(_in_cameras(p_f_n, q_nc, p_nc)[2])) * obs.astype(xy.dtype)[:, None]
+
+
+def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
+    """Residuals and Jacobians eq (32)-(36) for a point ``p_f_n`` in every slot."""
+    R_nc, d_n, p_c = _in_cameras(p_f_n, q_nc, p_nc)
     J_pi = projection_jacobian(p_c)
     R_cn = jnp.swapaxes(R_nc, -1, -2)
     H_phi = J_pi @ R_cn @ skew(d_n)
@@ -131,11 +142,14 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     axis_n = quat_to_rot(c.q_nc[tri.anchor])[:, :, 2]
     p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + axis_n)
     obs = obs & usable[:, None]
-    blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs)
-    if fcfg.fej:  # residuals at the estimates, Jacobians at the clones' first estimates
-        first = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc_fej, c.p_nc_fej))(
+    if fcfg.fej:  # Jacobians at the clones' first estimates, residuals at the estimates
+        blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc_fej, c.p_nc_fej))(
             p_f_n, xy, obs)
-        blocks = first._replace(r=blocks.r)
+        blocks = blocks._replace(r=jax.vmap(
+            lambda p, a, o: feature_residuals(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs))
+    else:
+        blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy,
+                                                                                    obs)
     # an unusable feature has H_f = 0, whose F = H_f^T H_f is singular (NaN, also in gradients):
     # give it a full-rank stand-in; its weight, NIS and log det are masked, so no result changes
     stand_in = jnp.zeros(blocks.H_f.shape[1:]).at[0, :, :2].set(jnp.eye(2)).at[1, 0, 2].set(1.0)
@@ -220,6 +234,15 @@ def zero_motion_test(state: FilterState, gyro_mean_b, accel_mean_b, window_s, no
     P_ii = state.P[:IMU_DIM, :IMU_DIM]
     nis, _ = spd_quadratic_logdet(H @ P_ii @ H.T + R, r)
     return (window_s > 0) & (nis < chi2_quantile_95(6)), nis
+
+
+def try_zero_velocity(state: FilterState, gyro_mean_b, accel_mean_b, window_s, noise,
+                      gravity: float, multiplier: float):
+    """`zero_velocity_update` if `zero_motion_test` passes; returns (state, applied)."""
+    still, _ = zero_motion_test(state, gyro_mean_b, accel_mean_b, window_s, noise, gravity,
+                                multiplier)
+    return jax.lax.cond(still, lambda s: zero_velocity_update(s, noise),
+                        lambda s: (s, jnp.bool_(False)), state)
 
 
 def zero_velocity_jacobian(n: int):

@@ -10,7 +10,7 @@ import numpy as np
 from msckf_jax.config import Config
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3_log
 from msckf_jax.core.state import ATT, POS, initial_covariance, nav_state
-from msckf_jax.core.update import chi2_quantile
+from msckf_jax.core.update import Z975, chi2_quantile
 from msckf_jax.pipeline.online import run_tracks
 from msckf_jax.pipeline.replay import (
     PaddedSequence,
@@ -22,8 +22,6 @@ from msckf_jax.pipeline.replay import (
 )
 from msckf_jax.sim import trajectory
 from msckf_jax.sim.sequence import Simulation, simulate, track_sequence
-
-Z975 = 1.959963984540054  # standard normal 97.5 % quantile
 
 
 class Nees(NamedTuple):

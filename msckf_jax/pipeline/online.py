@@ -113,7 +113,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     good_nav = jax.device_get(nav0)
     t_now = float(nav0.t)
     gaps = [g for g in imu_gaps(imu, config.imu.max_gap_s) if g[0] >= t_now]
-    warn = warn or _stderr
+    warn = warn or warn_stderr
 
     def propagate(state, t0, t1):
         for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame):
@@ -174,7 +174,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                      wall)
 
 
-def _stderr(message: str) -> None:
+def warn_stderr(message: str) -> None:
+    """Print ``message`` as a msckf-jax warning on stderr."""
     print(f"msckf-jax: warning: {message}", file=sys.stderr)
 
 

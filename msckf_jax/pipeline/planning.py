@@ -24,6 +24,7 @@ import numpy as np
 
 from msckf_jax.config import Config
 from msckf_jax.core.state import FramePlan, ImuChunk
+from msckf_jax.core.update import Z975
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.datasets.tracks import TrackSequence
 
@@ -69,7 +70,7 @@ class StillTest(NamedTuple):
         inflated white noise averaged over the window."""
         if window.window_s <= 0:
             return False
-        tolerance = 1.959963984540054 * self.accel_sigma / math.sqrt(window.window_s)
+        tolerance = Z975 * self.accel_sigma / math.sqrt(window.window_s)
         return abs(float(np.linalg.norm(window.accel_mean_b)) - self.gravity) < tolerance
 
 

@@ -26,7 +26,7 @@ from msckf_jax.datasets.tum import TumWriter
 from msckf_jax.errors import InputError
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import start_state
-from msckf_jax.pipeline.online import OnlineFrontend, RunResult, run_frames
+from msckf_jax.pipeline.online import OnlineFrontend, RunResult, run_frames, warn_stderr
 from msckf_jax.pipeline.planning import frames_by_index
 
 
@@ -49,8 +49,8 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
         raise InputError(f"{source}: no image after the first IMU sample "
                          f"(t = {imu.t[0]:.3f} s)")
     if first > 0:
-        print(f"msckf-jax: warning: {source}: {first} frames before the first IMU sample "
-              f"(t = {imu.t[0]:.3f} s) skipped", file=sys.stderr)
+        warn_stderr(f"{source}: {first} frames before the first IMU sample "
+                    f"(t = {imu.t[0]:.3f} s) skipped")
     nav0 = start_state(init, imu, float(frame_t[first]), gt, gt_source, config)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -133,9 +133,9 @@ def run_dataset(dataset, config_path=None, gt_path=None, init="static", out_dir=
         raise InputError(f"{sequence.source}: image timestamps not increasing at image {k}")
     gaps = np.diff(frame_t) > 1.5 * np.median(np.diff(frame_t))
     if gaps.any():
-        print(f"msckf-jax: warning: {sequence.source}: {int(gaps.sum())} gaps in the image "
-              f"stream (dropped frames), first after t = {frame_t[np.argmax(gaps)]:.3f} s; "
-              "the filter propagates across them", file=sys.stderr)
+        warn_stderr(f"{sequence.source}: {int(gaps.sum())} gaps in the image stream (dropped "
+                    f"frames), first after t = {frame_t[np.argmax(gaps)]:.3f} s; the filter "
+                    "propagates across them")
     frontend = OnlineFrontend(sequence, config)
     start = time.perf_counter()
     run = execute(config, sequence.source, imu, frame_t, frontend, gt,
