@@ -116,6 +116,7 @@ class FilterConfig:
     min_parallax_deg: float  # deg, smallest accepted angle between two observing rays
     max_reprojection_px: float  # px, largest reprojection error of a triangulated observation
     fej: bool  # first-estimate Jacobians (transition and measurement), for consistency
+    max_slam_features: int  # L_max, landmarks kept in the state (SLAM features); 0: none
     zupt_max_disparity_px: float  # px, median feature motion below which a frame may be still
     zupt_window_s: float  # s, IMU samples before a frame that the zero-motion test averages
     zupt_noise_multiplier: float  # IMU noise densities times this in the zero-motion test
@@ -140,6 +141,8 @@ class Config:
                 raise ValueError(f"noise.{name} must be a positive finite number, got {value}")
         if self.filter.max_clones < 2:
             raise ValueError("filter.max_clones must be at least 2")
+        if self.filter.max_slam_features < 0:
+            raise ValueError("filter.max_slam_features must be 0 or more")
 
 
 def _read_yaml(path: Path) -> dict:

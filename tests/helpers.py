@@ -2,9 +2,11 @@
 made from ground truth by a known transform."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, so3_exp
+from msckf_jax.core.state import CLONE_DIM, IMU_DIM, LANDMARK_DIM, initial_state, nav_state
 from msckf_jax.datasets.groundtruth import GroundTruth
 
 N_POSES = 601  # 30 s at 20 Hz, as a run of the shipped tracks
@@ -52,3 +54,25 @@ def null_space_rows(blocks):
     Q, _ = np.linalg.qr(H_f, mode="complete")
     V = Q[:, 3:]
     return V.T @ H_x, V.T @ np.asarray(blocks.r).reshape(2 * N)
+
+
+def random_nav(rng):
+    """A random IMU state (any attitude, small biases)."""
+    return nav_state(0.0, np.asarray(quat_from_rotvec(jnp.asarray(rng.normal(size=3)))),
+                     rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 0.01,
+                     rng.normal(size=3) * 0.1)
+
+
+def window_state(config, rng, N, L=0):
+    """A filter state with ``N`` valid clones along a 1 m line, ``L`` empty landmark slots and
+    a random, correlated covariance over the IMU and the clones (landmark rows zero)."""
+    state = initial_state(random_nav(rng), config.noise, N, 4, L)
+    q_nc = jnp.stack([quat_from_rotvec(jnp.asarray(rng.normal(size=3) * 0.1)) for _ in range(N)])
+    p_nc = jnp.asarray(np.linspace(0, 1.0, N)[:, None] * [1.0, 0.2, 0.1])
+    n = IMU_DIM + CLONE_DIM * N
+    B = rng.normal(size=(n, n))
+    P = np.zeros((n + LANDMARK_DIM * L,) * 2)
+    P[:n, :n] = 1e-4 * B @ B.T / n + 1e-6 * np.eye(n)
+    clones = state.clones._replace(q_nc=q_nc, p_nc=p_nc, q_nc_fej=q_nc, p_nc_fej=p_nc,
+                                   valid=jnp.ones(N, bool), frame=jnp.arange(N, dtype=jnp.int32))
+    return state._replace(clones=clones, P=jnp.asarray(P))

@@ -83,15 +83,24 @@ def bench_propagation(config, repeats=200) -> dict:
 
 
 def bench_on_frame(config, n_features=40, repeats=50) -> dict:
-    """on_frame (ZUPT check + update of ``n_features`` + marginalize + augment), full window."""
+    """on_frame (ZUPT check + update of ``n_features`` + marginalize + augment, and with
+    landmarks their re-anchoring and an update with every one seen), full window."""
     filt = make_filter(config)
-    N, F = config.filter.max_clones, config.filter.max_features
+    N, F, L = (config.filter.max_clones, config.filter.max_features,
+               config.filter.max_slam_features)
     rng = np.random.default_rng(1)
     state = filt.init(nav_state(0.0, [1.0, 0, 0, 0], [1.0, 0, 0], [0, 0, 0]), config.noise)
     # fill the window with clones along a line and a table of consistent observations
     for k in range(N):
         state = state._replace(nav=state.nav._replace(p_n=jnp.array([0.05 * k, 0, 0])))
-        state = filt.on_frame(state, _plan(k % N, k, F, 0), config.noise)[0]
+        state = filt.on_frame(state, _plan(k % N, k, F, 0, L), config.noise)[0]
+    if L > 0:  # landmarks anchored in the newest clone, 3-8 m ahead, each with 1 cm^2 / m^2
+        lam = np.column_stack([rng.uniform(-0.3, 0.3, (L, 2)), 1 / rng.uniform(3, 8, L)])
+        n = state.P.shape[0]
+        P = state.P.at[n - 3 * L:, n - 3 * L:].set(1e-4 * jnp.eye(3 * L))
+        state = state._replace(P=P, landmarks=state.landmarks._replace(
+            lam=jnp.asarray(lam), lam_fej=jnp.asarray(lam),
+            anchor=jnp.full(L, N - 1, jnp.int32), valid=jnp.ones(L, bool)))
     pts = rng.uniform([-2, -2, 3], [2, 2, 8], size=(F, 3))
     c = jax.device_get(state.clones)
     R = np.asarray(quat_to_rot(jnp.asarray(c.q_nc)))
@@ -99,19 +108,22 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
     xy = p_c[..., :2] / p_c[..., 2:3] + rng.normal(size=(F, N, 2)) * 1e-3
     state = state._replace(tracks=state.tracks._replace(
         xy=jnp.asarray(xy), obs=jnp.ones((F, N), bool)))
-    plan = _plan(0, N, F, n_features)
+    plan = _plan(0, N, F, n_features, L)._replace(landmark_seen=jnp.ones(L, bool))
     compile_s, ms = _timed(lambda: filt.on_frame(state, plan, config.noise), repeats)
-    return {"on_frame_ms": ms, "on_frame_compile_s": compile_s, "features": n_features}
+    return {"on_frame_ms": ms, "on_frame_compile_s": compile_s, "features": n_features,
+            "landmarks": L}
 
 
-def _plan(slot, frame, F, n_update):
+def _plan(slot, frame, F, n_update, L):
     rows = np.arange(n_update, dtype=np.int32)
     return FramePlan(
         slot=jnp.int32(slot), frame=jnp.int32(frame), xy=jnp.zeros((F, 2)),
         seen=jnp.zeros(F, bool), update_rows=jnp.asarray(rows),
         update_valid=jnp.ones(n_update, bool), clear=jnp.zeros(F, bool).at[rows].set(True),
         still=jnp.bool_(False), gyro_mean_b=jnp.zeros(3), accel_mean_b=jnp.zeros(3),
-        window_s=jnp.float64(0.0))
+        window_s=jnp.float64(0.0), promote=jnp.zeros(n_update, bool),
+        promote_slot=jnp.zeros(n_update, jnp.int32), landmark_xy=jnp.zeros((L, 2)),
+        landmark_seen=jnp.zeros(L, bool), landmark_drop=jnp.zeros(L, bool))
 
 
 def bench_replay(config) -> dict:

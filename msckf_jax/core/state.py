@@ -1,11 +1,14 @@
 """Filter state pytrees: nominal navigation state, clone window, covariance.
 
 Error state (eq 9, 13), the order of the covariance rows:
-``[phi (3), dv_n (3), dp_n (3), eps_b (3), nabla_b (3), (phi_Ci, dp_Ci) for each clone slot]``.
+``[phi (3), dv_n (3), dp_n (3), eps_b (3), nabla_b (3), (phi_Ci, dp_Ci) for each clone slot,
+dlam_l for each landmark slot]``.
 ``phi``, ``dv_n``, ``dp_n`` follow the navigation convention estimate = truth + error with
 ``R_nb(est) = (I - [phi x]) R_nb``; ``eps_b``, ``nabla_b`` are the residual (uncompensated)
 gyro drift and accel bias, true minus estimated, which is what eq (7) and F of eq (11) mean.
-The covariance is ``(15 + 6 N_max)^2`` always; rows of empty clone slots are zero.
+A landmark's error ``dlam`` (3) is that of its anchored inverse depth (`msckf_jax.core.slam`),
+estimate minus truth. The covariance is ``(15 + 6 N_max + 3 L_max)^2`` always; rows of empty
+clone and landmark slots are zero.
 
 Also the per-frame inputs and outputs of the jitted filter: `ImuChunk` (the IMU intervals up to
 a frame), `FramePlan` (the frame's observations and update rows, planned on the host) and
@@ -19,6 +22,7 @@ import numpy as np
 
 IMU_DIM = 15
 CLONE_DIM = 6
+LANDMARK_DIM = 3
 ATT, VEL, POS, BG, BA = (slice(i, i + 3) for i in range(0, 15, 3))
 
 
@@ -51,14 +55,24 @@ class TrackTable(NamedTuple):
     obs: jnp.ndarray  # (F, N) bool, row f was seen in the clone of slot n
 
 
+class LandmarkMap(NamedTuple):
+    """Fixed-capacity SLAM landmarks, ``L_max`` slots: anchored inverse depth in a clone."""
+
+    lam: jnp.ndarray  # (L, 3) [x/z, y/z, 1/z] (1/m) of the point in the anchor camera
+    lam_fej: jnp.ndarray  # (L, 3) first estimate of lam, relative to the anchor's first estimate
+    anchor: jnp.ndarray  # (L,) int, window slot of the anchor clone
+    valid: jnp.ndarray  # (L,) bool
+
+
 class FilterState(NamedTuple):
     """Everything the filter carries from one step to the next."""
 
     nav: NavState
     nav_fej: NavState  # the IMU state's first estimate: as propagated, before any update
     clones: CloneWindow
-    P: jnp.ndarray  # (15 + 6N, 15 + 6N) error-state covariance
+    P: jnp.ndarray  # (15 + 6N + 3L)^2 error-state covariance
     tracks: TrackTable
+    landmarks: LandmarkMap
 
 
 class ImuChunk(NamedTuple):
@@ -83,6 +97,11 @@ class FramePlan(NamedTuple):
     gyro_mean_b: jnp.ndarray  # (3,) rad/s, mean gyro over the zero-motion window
     accel_mean_b: jnp.ndarray  # (3,) m/s^2, mean specific force over the zero-motion window
     window_s: jnp.ndarray  # () s, span those means average (0: no samples)
+    promote: jnp.ndarray  # (K,) bool, the update row becomes a landmark (delayed initialization)
+    promote_slot: jnp.ndarray  # (K,) int32, its landmark slot
+    landmark_xy: jnp.ndarray  # (L, 2) this frame's observation of each landmark slot
+    landmark_seen: jnp.ndarray  # (L,) bool
+    landmark_drop: jnp.ndarray  # (L,) bool, the landmark's track ended: marginalize it first
 
 
 class FrameReport(NamedTuple):
@@ -97,11 +116,24 @@ class FrameReport(NamedTuple):
     dof_all: jnp.ndarray  # () their summed degrees of freedom
     still: jnp.ndarray  # () bool, a zero-velocity update was applied
     logdet: jnp.ndarray  # () summed log det S0 of the fused features (normalized image units)
+    slam_used: jnp.ndarray  # () landmark observations fused (2 dof each)
+    slam_nis: jnp.ndarray  # () their summed NIS
+    landmarks: jnp.ndarray  # () landmarks in the state after the frame
 
 
 def clone_index(slot):
     """First covariance row of clone ``slot``."""
     return IMU_DIM + CLONE_DIM * slot
+
+
+def clone_rows(max_clones: int) -> slice:
+    """The covariance rows of the whole clone window."""
+    return slice(IMU_DIM, IMU_DIM + CLONE_DIM * max_clones)
+
+
+def landmark_rows(max_clones: int) -> slice:
+    """The covariance rows of every landmark slot (after the window)."""
+    return slice(IMU_DIM + CLONE_DIM * max_clones, None)
 
 
 def nav_state(t, q_nb, v_n, p_n, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)) -> NavState:
@@ -124,22 +156,33 @@ def empty_window(max_clones: int) -> CloneWindow:
     )
 
 
-def initial_covariance(noise, max_clones: int) -> jnp.ndarray:
-    """Diagonal initial covariance of the IMU block from the config's initial sigmas."""
+def empty_landmarks(max_landmarks: int) -> LandmarkMap:
+    """A map with every landmark slot empty (placeholder points at unit inverse depth)."""
+    lam = jnp.tile(jnp.array([0.0, 0.0, 1.0]), (max_landmarks, 1))
+    return LandmarkMap(lam, lam, jnp.zeros(max_landmarks, dtype=jnp.int32),
+                       jnp.zeros(max_landmarks, dtype=bool))
+
+
+def initial_covariance(noise, max_clones: int, max_landmarks: int = 0) -> jnp.ndarray:
+    """Diagonal initial covariance of the IMU block from the config's initial sigmas (the
+    clone and landmark blocks empty)."""
     sig = jnp.concatenate([
         jnp.full(3, noise.init_sigma_attitude),
         jnp.full(3, noise.init_sigma_velocity),
         jnp.full(3, noise.init_sigma_position),
         jnp.full(3, noise.init_sigma_gyro_drift),
         jnp.full(3, noise.init_sigma_accel_bias),
-        jnp.zeros(CLONE_DIM * max_clones),
+        jnp.zeros(CLONE_DIM * max_clones + LANDMARK_DIM * max_landmarks),
     ])
     return jnp.diag(sig**2)
 
 
-def initial_state(nav: NavState, noise, max_clones: int, max_features: int) -> FilterState:
-    """Filter state with an empty window, no tracks, and the configured initial uncertainty."""
+def initial_state(nav: NavState, noise, max_clones: int, max_features: int,
+                  max_landmarks: int = 0) -> FilterState:
+    """Filter state with an empty window, no tracks or landmarks, and the configured initial
+    uncertainty."""
     tracks = TrackTable(jnp.zeros((max_features, max_clones, 2)),
                         jnp.zeros((max_features, max_clones), dtype=bool))
-    return FilterState(nav, nav, empty_window(max_clones), initial_covariance(noise, max_clones),
-                       tracks)
+    return FilterState(nav, nav, empty_window(max_clones),
+                       initial_covariance(noise, max_clones, max_landmarks), tracks,
+                       empty_landmarks(max_landmarks))

@@ -17,7 +17,18 @@ import jax.numpy as jnp
 
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_normalize, quat_to_rot, skew
 from msckf_jax.core.linalg import inv_spd, spd_quadratic_logdet
-from msckf_jax.core.state import BA, BG, CLONE_DIM, IMU_DIM, POS, VEL, FilterState
+from msckf_jax.core.state import (
+    BA,
+    BG,
+    CLONE_DIM,
+    IMU_DIM,
+    LANDMARK_DIM,
+    POS,
+    VEL,
+    FilterState,
+    clone_rows,
+    landmark_rows,
+)
 from msckf_jax.core.triangulate import OK, triangulate
 
 Z95 = 1.6448536269514722  # standard normal 95 % quantile
@@ -30,6 +41,16 @@ class FeatureBlocks(NamedTuple):
     r: jnp.ndarray  # (N, 2) residual z - z_hat (zero where unobserved)
     H_c: jnp.ndarray  # (N, 2, 6) d z / d [phi_C, dp_C] of each clone
     H_f: jnp.ndarray  # (N, 2, 3) d z / d p_f_n
+
+
+class PointInit(NamedTuple):
+    """What `msckf_update` leaves for initializing landmarks from its rows
+    (`msckf_jax.core.slam.initialize`)."""
+
+    p_f_n: jnp.ndarray  # (K, 3) m, the triangulated point shifted by the update's correction
+    gain: jnp.ndarray  # (K, 3, 6N) d point error / d clone errors, ``F^-1 H_f^T H_x``
+    cov: jnp.ndarray  # (K, 3, 3) m^2, the point error's own noise ``s^2 F^-1``
+    usable: jnp.ndarray  # (K,) bool, triangulated and accepted by the gate
 
 
 class UpdateReport(NamedTuple):
@@ -98,7 +119,8 @@ def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
 
 
 def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
-    """Projected information (6N x 6N), vector (6N), NIS and log det S0 of one feature.
+    """Projected information (6N x 6N), vector (6N), NIS and log det S0 of one feature, and
+    ``F^-1`` and ``B = H_f^T H_x``.
 
     With ``F = H_f^T H_f`` the projector on the left null space of ``H_f`` is
     ``Pi = I - H_f F^-1 H_f^T = V V^T``. The gate uses ``S = Pi H_x P H_x^T Pi + s^2 I``
@@ -123,14 +145,14 @@ def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
     Pi = jnp.eye(2 * N) - H_f @ F_inv @ H_f.T
     S = Pi @ HPH @ Pi + sigma2 * jnp.eye(2 * N)
     nis, logdet = spd_quadratic_logdet(0.5 * (S + S.T), Pi @ r)
-    return info, vec, nis, logdet - 3 * jnp.log(sigma2)
+    return info, vec, nis, logdet - 3 * jnp.log(sigma2), F_inv, B
 
 
 def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     """EKF update with the features in table ``rows`` (K,) where ``row_valid``.
 
     ``pixel_focal``: focal length (px) converting ``noise.pixel_noise`` to normalized units.
-    Returns the corrected state and an `UpdateReport`.
+    Returns the corrected state, an `UpdateReport` and the rows' `PointInit`.
     """
     c, tab = state.clones, state.tracks
     xy, obs = tab.xy[rows], tab.obs[rows] & row_valid[:, None]
@@ -155,31 +177,37 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     stand_in = jnp.zeros(blocks.H_f.shape[1:]).at[0, :, :2].set(jnp.eye(2)).at[1, 0, 2].set(1.0)
     blocks = blocks._replace(H_f=jnp.where(usable[:, None, None, None], blocks.H_f, stand_in))
     sigma2 = (noise.pixel_noise / pixel_focal) ** 2
-    P_cc = state.P[IMU_DIM:, IMU_DIM:]
-    info, vec, nis, logdet = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
+    window = clone_rows(c.valid.shape[0])
+    P_cc = state.P[window, window]
+    info, vec, nis, logdet, F_inv, B = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(
+        blocks)
     dof = 2 * jnp.sum(obs, axis=1) - 3
     accepted = usable & (nis < chi2_quantile_95(dof))
     weight = jnp.where(accepted, 1.0 / sigma2, 0.0)
     A_cc = jnp.einsum("k,kij->ij", weight, info)
     b_c = jnp.einsum("k,ki->i", weight, vec)
-    state = _information_update(state, A_cc, b_c)
+    state, dx = _information_update(state, A_cc, b_c)
     # log det over the 2M - 3 observed dimensions: drop the unobserved slots' sigma2 eigenvalues
     logdet = logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
+    gain = F_inv @ B
+    points = PointInit(p_f_n - gain @ dx[window], gain, sigma2 * F_inv, accepted)
     return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof,
-                               jnp.where(usable, logdet, 0.0))
+                               jnp.where(usable, logdet, 0.0)), points
 
 
 def _information_update(state: FilterState, A_cc, b_c):
-    """Posterior of the clone-block information ``A_cc``, ``b_c`` and error feedback."""
+    """Posterior of the clone-block information ``A_cc``, ``b_c`` and error feedback; returns
+    (state, the applied error estimate)."""
     P = state.P
     n = P.shape[0]
-    P_xc = P[:, IMU_DIM:]
-    G = jnp.eye(n).at[:, IMU_DIM:].add(P_xc @ A_cc)
+    window = clone_rows(state.clones.valid.shape[0])
+    P_xc = P[:, window]
+    G = jnp.eye(n).at[:, window].add(P_xc @ A_cc)
     # one solve for both right-hand sides: its LAPACK calls stay one chain (see `linalg`)
     X = jnp.linalg.solve(G, jnp.concatenate([P, (P_xc @ b_c)[:, None]], axis=1))
     P_new, dx = X[:, :n], X[:, n]
     P_new = 0.5 * (P_new + P_new.T)
-    return apply_correction(state._replace(P=P_new), dx)
+    return apply_correction(state._replace(P=P_new), dx), dx
 
 
 def apply_correction(state: FilterState, dx) -> FilterState:
@@ -192,13 +220,15 @@ def apply_correction(state: FilterState, dx) -> FilterState:
         bg_b=nav.bg_b + dx[BG],
         ba_b=nav.ba_b + dx[BA],
     )
-    c = state.clones
-    d = dx[IMU_DIM:].reshape(-1, CLONE_DIM) * c.valid[:, None]
+    c, lm = state.clones, state.landmarks
+    N = c.valid.shape[0]
+    d = dx[clone_rows(N)].reshape(-1, CLONE_DIM) * c.valid[:, None]
     clones = c._replace(
         q_nc=quat_normalize(quat_mul(quat_from_rotvec(d[:, 0:3]), c.q_nc)),
         p_nc=c.p_nc - d[:, 3:6],
     )
-    return state._replace(nav=nav, clones=clones)
+    d_lam = dx[landmark_rows(N)].reshape(-1, LANDMARK_DIM) * lm.valid[:, None]
+    return state._replace(nav=nav, clones=clones, landmarks=lm._replace(lam=lm.lam - d_lam))
 
 
 def zero_motion_residual(nav, gyro_mean_b, accel_mean_b, gravity: float):

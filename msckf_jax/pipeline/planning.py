@@ -9,6 +9,14 @@ seen in it is used in this frame's update, together with the features whose trac
 used row is cleared; a track that goes on starts afresh in the same row, so each observation is
 used once.
 
+With landmarks (``filter.max_slam_features`` > 0), a track that outlives the window (seen in
+the clone about to be marginalized, still tracked, with at least half a window of
+observations) is promoted to a free landmark slot instead of starting afresh: its update row
+initializes the landmark (delayed initialization), its table row is freed, and from then on its
+observations go to its landmark slot until the track ends, which frees the slot. Slots are
+planned here, so a landmark whose initialization the filter rejects leaves its slot empty on
+the device until its track ends.
+
 A frame that looks still (median image motion at most ``zupt_max_disparity_px`` and the mean
 specific force over the last ``zupt_window_s`` within the zero-motion tolerance of gravity's
 magnitude) replaces the newest clone instead of taking a new slot, so a still camera does not
@@ -37,6 +45,7 @@ class PlanStats(NamedTuple):
     over_capacity: int  # due rows not used: more than ``max_update`` usable in this frame
     overflow: int  # new tracks not admitted because the table was full
     disparity_px: float  # median image motion of the features seen in the last frame too
+    promoted: int  # tracks promoted to landmarks
 
 
 def bucket_size(n: int, max_update: int) -> int:
@@ -78,12 +87,14 @@ class TrackPlanner:
     """Assigns feature ids to table rows and plans each frame's update."""
 
     def __init__(self, max_features: int, max_clones: int, max_update: int, focal_px: float,
-                 still: StillTest, min_observations: int = 3):
-        self.F, self.N, self.K = max_features, max_clones, max_update
+                 still: StillTest, min_observations: int = 3, max_landmarks: int = 0):
+        self.F, self.N, self.K, self.L = max_features, max_clones, max_update, max_landmarks
         self.focal_px, self.still = focal_px, still
         self.min_obs = min_observations
         self.row_of_id: dict[int, int] = {}
         self.free = list(range(max_features - 1, -1, -1))
+        self.landmark_of_id: dict[int, int] = {}
+        self.landmark_free = list(range(max_landmarks - 1, -1, -1))
         self.obs = np.zeros((max_features, max_clones), dtype=bool)
         self.last_xy: dict[int, np.ndarray] = {}
         self.slot_used = np.zeros(max_clones, dtype=bool)
@@ -103,6 +114,10 @@ class TrackPlanner:
         replace = still and self.newest is not None
         slot = self.newest if replace else self.cloned % self.N
         current = set(ids)
+        landmark_drop = np.zeros(self.L, dtype=bool)
+        for i in [i for i in self.landmark_of_id if i not in current]:
+            landmark_drop[self.landmark_of_id[i]] = True
+            self.landmark_free.append(self.landmark_of_id.pop(i))
         active = [r for r in self.row_of_id.values() if self.obs[r].any()]
         lost = {r for i, r in self.row_of_id.items() if i not in current}
         due = set(lost)
@@ -116,19 +131,33 @@ class TrackPlanner:
         rows = np.zeros(K, dtype=np.int32)
         rows[: len(usable)] = usable
         valid = np.arange(K) < len(usable)
+        promote, promote_slot = np.zeros(K, dtype=bool), np.zeros(K, dtype=np.int32)
+        id_of_row = {r: i for i, r in self.row_of_id.items()}
+        promoted = []
+        for k, r in enumerate(usable):
+            if (self.landmark_free and r not in lost
+                    and self.obs[r].sum() >= max(self.min_obs, self.N // 2)):
+                promote[k], promote_slot[k] = True, self.landmark_free.pop()
+                self.landmark_of_id[id_of_row[r]] = int(promote_slot[k])
+                promoted.append(id_of_row[r])
         clear = np.zeros(self.F, dtype=bool)
         clear[list(due)] = True
         # bookkeeping mirrors the device: clear, marginalize the slot, record this frame
         self.obs[clear] = False
         self.obs[:, slot] = False
-        for i, r in [(i, r) for i, r in self.row_of_id.items() if i not in current]:
-            del self.row_of_id[i]
-            self.free.append(r)
+        for i in [i for i in self.row_of_id if i not in current or i in promoted]:
+            self.free.append(self.row_of_id.pop(i))
         seen = np.zeros(self.F, dtype=bool)
         frame_xy = np.zeros((self.F, 2))
+        landmark_seen = np.zeros(self.L, dtype=bool)
+        landmark_xy = np.zeros((self.L, 2))
         overflow = 0
         self.last_xy = dict(zip(ids, xy))
         for i, p in zip(ids, xy):
+            if i in self.landmark_of_id:
+                landmark_seen[self.landmark_of_id[i]] = True
+                landmark_xy[self.landmark_of_id[i]] = p
+                continue
             r = self.row_of_id.get(i)
             if r is None:
                 if not self.free:
@@ -143,13 +172,14 @@ class TrackPlanner:
             update_rows=rows, update_valid=valid, clear=clear, still=np.bool_(still),
             gyro_mean_b=np.asarray(window.gyro_mean_b, float),
             accel_mean_b=np.asarray(window.accel_mean_b, float),
-            window_s=np.float64(window.window_s),
+            window_s=np.float64(window.window_s), promote=promote, promote_slot=promote_slot,
+            landmark_xy=landmark_xy, landmark_seen=landmark_seen, landmark_drop=landmark_drop,
         )
         self.frame += 1
         self.cloned += 0 if replace else 1
         self.newest = slot
         return plan, PlanStats(len(due), len(due) - len(usable) - over_capacity, over_capacity,
-                               overflow, disparity)
+                               overflow, disparity, len(promoted))
 
 
 def planner_for(config: Config) -> TrackPlanner:
@@ -159,7 +189,7 @@ def planner_for(config: Config) -> TrackPlanner:
     still = StillTest(fcfg.zupt_max_disparity_px, config.imu.gravity,
                       fcfg.zupt_noise_multiplier * config.noise.accel_noise_density)
     return TrackPlanner(fcfg.max_features, fcfg.max_clones, fcfg.max_update_features,
-                        0.5 * (fu + fv), still)
+                        0.5 * (fu + fv), still, max_landmarks=fcfg.max_slam_features)
 
 
 def imu_window(imu: ImuSamples, t: float, window_s: float) -> ImuWindow:

@@ -77,14 +77,17 @@ def frame_chunk(imu: ImuSamples, t0: float, t1: float, capacity: int) -> ImuChun
     return chunks[0]
 
 
+UPDATE_FIELDS = ("update_rows", "update_valid", "promote", "promote_slot")  # (K,) each
+
+
+def _map_update_fields(plan: FramePlan, fn) -> FramePlan:
+    """``plan`` with ``fn`` applied to each of its per-update-row fields."""
+    return plan._replace(**{name: fn(getattr(plan, name)) for name in UPDATE_FIELDS})
+
+
 def pad_plan(plan: FramePlan, K: int) -> FramePlan:
     """``plan`` with its bucketed update rows padded to ``K`` (padded rows are invalid)."""
-    n = plan.update_rows.shape[0]
-    rows = np.zeros(K, dtype=np.int32)
-    rows[:n] = plan.update_rows
-    valid = np.zeros(K, dtype=bool)
-    valid[:n] = plan.update_valid
-    return plan._replace(update_rows=rows, update_valid=valid)
+    return _map_update_fields(plan, lambda x: np.pad(x, (0, K - x.shape[0])))
 
 
 def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequence:
@@ -122,8 +125,7 @@ def pad_sequence(padded: PaddedSequence, imu_capacity: int, update_capacity: int
             raise ValueError(f"pad_sequence: width {x.shape[1]} exceeds {width}")
         return jnp.pad(x, [(0, 0), (0, extra)] + [(0, 0)] * (x.ndim - 2))
 
-    plan = padded.plan._replace(update_rows=widen(padded.plan.update_rows, update_capacity),
-                                update_valid=widen(padded.plan.update_valid, update_capacity))
+    plan = _map_update_fields(padded.plan, lambda x: widen(x, update_capacity))
     imu = ImuChunk(*(widen(x, imu_capacity) for x in padded.imu))
     return padded._replace(imu=imu, plan=plan)
 
@@ -168,8 +170,7 @@ def bucketed_on_frame(filt: Filter, K: int):
 
     def branch(size):
         def on_frame(state, plan, noise):
-            plan = plan._replace(update_rows=plan.update_rows[:size],
-                                 update_valid=plan.update_valid[:size])
+            plan = _map_update_fields(plan, lambda x: x[:size])
             return filt.on_frame(state, plan, noise)
         return on_frame
 

@@ -18,15 +18,9 @@ from msckf_jax.core.update import (
     zero_velocity_jacobian,
     zero_velocity_update,
 )
-from tests.helpers import assert_jacobian, null_space_rows
+from tests.helpers import assert_jacobian, null_space_rows, random_nav, window_state
 
 GRAVITY = 9.81
-
-
-def _nav(rng):
-    return nav_state(0.0, np.asarray(quat_from_rotvec(jnp.asarray(rng.normal(size=3)))),
-                     rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 0.01,
-                     rng.normal(size=3) * 0.1)
 
 
 def _truth(nav, dx):
@@ -40,7 +34,7 @@ def _truth(nav, dx):
 @pytest.mark.parametrize("seed", range(3))
 def test_zero_motion_jacobian_matches_autodiff(seed):
     """At rest the IMU means are ``h(truth) = [bg, ba + R_nb^T g_up]``; r = h(truth) - h(est)."""
-    nav = _nav(np.random.default_rng(seed))
+    nav = random_nav(np.random.default_rng(seed))
     zero = jnp.zeros(3)
 
     def expected_means(dx):
@@ -55,7 +49,7 @@ def test_zero_motion_jacobian_matches_autodiff(seed):
 
 
 def test_zero_velocity_jacobian_matches_autodiff():
-    nav = _nav(np.random.default_rng(4))
+    nav = random_nav(np.random.default_rng(4))
     H = zero_velocity_jacobian(IMU_DIM)
     jac = assert_jacobian(H, lambda dx: _truth(nav, dx).v_n, jnp.zeros(IMU_DIM), atol=1e-15)
     assert np.array_equal(jac[:, VEL], -np.eye(3)) and not np.any(H[:, BG]) and not np.any(H[:, BA])
@@ -72,22 +66,10 @@ def test_zero_velocity_update_is_gated(config):
     assert not bool(applied) and np.array_equal(out.nav.v_n, fast.nav.v_n)
 
 
-def _window_state(config, rng, N):
-    state = initial_state(_nav(rng), config.noise, N, 4)
-    q_nc = jnp.stack([quat_from_rotvec(jnp.asarray(rng.normal(size=3) * 0.1)) for _ in range(N)])
-    p_nc = jnp.asarray(np.linspace(0, 1.0, N)[:, None] * [1.0, 0.2, 0.1])
-    n = IMU_DIM + 6 * N
-    B = rng.normal(size=(n, n))
-    P = 1e-4 * B @ B.T / n + 1e-6 * np.eye(n)
-    clones = state.clones._replace(q_nc=q_nc, p_nc=p_nc, valid=jnp.ones(N, bool),
-                                   frame=jnp.arange(N, dtype=jnp.int32))
-    return state._replace(clones=clones, P=jnp.asarray(P))
-
-
 def test_information_update_equals_stacked_qr_kalman_joseph(config):
     rng = np.random.default_rng(5)
     N, sigma2 = 6, (1.0 / 458.0) ** 2
-    state = _window_state(config, rng, N)
+    state = window_state(config, rng, N)
     c = state.clones
     blocks = []
     for _ in range(10):
@@ -100,7 +82,7 @@ def test_information_update_equals_stacked_qr_kalman_joseph(config):
     terms = [_null_space_terms(b, P_cc, sigma2) for b in blocks]
     A_cc = sum(t[0] for t in terms) / sigma2
     b_c = sum(t[1] for t in terms) / sigma2
-    got = _information_update(state, A_cc, b_c)
+    got, _ = _information_update(state, A_cc, b_c)
     # textbook: stack the projected rows over the full state, QR-compress, Kalman, Joseph
     rows = [null_space_rows(b) for b in blocks]
     H0 = np.vstack([np.hstack([np.zeros((len(r0), IMU_DIM)), H]) for H, r0 in rows])

@@ -1,9 +1,9 @@
-"""Host-side planning: IMU chunking between frames."""
+"""Host-side planning: IMU chunking between frames, promotion of long tracks to landmarks."""
 
 import numpy as np
 import pytest
 
-from msckf_jax.pipeline.planning import imu_chunks
+from msckf_jax.pipeline.planning import ImuWindow, StillTest, TrackPlanner, imu_chunks
 
 
 def test_imu_chunks_any_spacing():
@@ -19,3 +19,51 @@ def test_imu_chunks_any_spacing():
     assert np.allclose(g, np.outer(mids, [1.0, 2.0, 3.0]))
     with pytest.raises(ValueError, match="do not cover"):
         imu_chunks(t, gyro, gyro, 0.0, 0.05, capacity=3)
+
+
+def _planner(max_landmarks):
+    still = StillTest(disparity_px=0.5, gravity=9.81, accel_sigma=0.04)
+    return TrackPlanner(max_features=8, max_clones=4, max_update=8, focal_px=100.0, still=still,
+                        max_landmarks=max_landmarks)
+
+
+def test_tracks_that_outlive_the_window_become_landmarks():
+    """Six tracks seen in every frame of a 4-clone window with 2 landmark slots: when the first
+    clone leaves, two of them are promoted (their rows initialize the landmarks and are freed),
+    their later observations go to the landmark slots, and a lost one frees its slot for the
+    next track that outlives the window."""
+    planner, window = _planner(2), ImuWindow(np.zeros(3), np.zeros(3), 0.0)
+    ids = np.arange(6)
+
+    def plan(k, ids):
+        xy = 0.1 * k + 0.01 * ids[:, None] * np.ones(2)  # 10 px per frame: moving
+        return planner.plan(ids, xy, window)
+
+    for k in range(4):
+        p, stats = plan(k, ids)
+        assert not p.promote.any() and stats.promoted == 0
+    p, stats = plan(4, ids)
+    assert stats.promoted == 2 and p.promote.sum() == 2
+    assert sorted(p.promote_slot[p.promote]) == [0, 1]
+    promoted_rows = p.update_rows[p.promote]
+    assert p.clear[promoted_rows].all() and not p.seen[promoted_rows].any()
+    assert p.landmark_seen.all() and not p.landmark_drop.any()
+    assert p.seen.sum() == 4  # the other four tracks start afresh in their rows
+    p, _ = plan(5, ids)
+    assert p.landmark_seen.all() and not p.promote.any()
+    landmark_ids = sorted(planner.landmark_of_id)
+    assert np.allclose(p.landmark_xy[[planner.landmark_of_id[i] for i in landmark_ids]],
+                       0.5 + 0.01 * np.asarray(landmark_ids)[:, None] * np.ones(2))
+    lost = landmark_ids[0]
+    freed = planner.landmark_of_id[lost]
+    p, _ = plan(6, ids[ids != lost])
+    assert p.landmark_drop[freed] and not p.landmark_seen[freed] and freed in planner.landmark_free
+
+
+def test_without_landmark_slots_long_tracks_start_afresh():
+    planner, window = _planner(0), ImuWindow(np.zeros(3), np.zeros(3), 0.0)
+    ids = np.arange(6)
+    for k in range(5):
+        p, stats = planner.plan(ids, 0.1 * k + np.zeros((6, 2)), window)
+    assert p.update_valid.sum() == 6 and not p.promote.any() and stats.promoted == 0
+    assert p.seen.sum() == 6 and p.landmark_xy.shape == (0, 2)

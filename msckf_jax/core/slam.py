@@ -1,0 +1,272 @@
+"""SLAM features: landmarks kept in the state, in anchored inverse depth (OpenVINS's
+anchored MSCKF inverse depth).
+
+Landmark ``l`` is ``lam = [x/z, y/z, 1/z]`` (1/z in 1/m) of its point in the camera of its
+anchor clone A: ``p_f_n = p_nA + R_nA [lam_0, lam_1, 1] / lam_2``. Its error ``dlam`` is the
+estimate minus the truth, like every other error (`msckf_jax.core.state`), so a point in n has
+the error ``D_lam dlam + D_A [phi_A, dp_A]`` (`point_error_jacobians`).
+
+The life of a landmark, all on device with fixed slots and masks:
+- *delayed initialization* (`initialize`) from an MSCKF update of its track: the feature's
+  null-space part updates the state as any feature's does; the rest,
+  ``F^-1 H_f^T (r - H_x dx - n)`` with ``F = H_f^T H_f``, is the point's error, so the point
+  joins the state with the cross-covariance of that map and the noise ``s^2 F^-1`` (OpenVINS's
+  ``StateHelper::initialize``, without a QR), its estimate shifted by the update's correction;
+- an EKF update with each frame's observation (`update`), chi-square gated per landmark;
+- *re-anchoring* (`reanchor`) to the newest other clone before its anchor clone leaves the
+  window: the parameters and their covariance rows change by the Jacobian of the change;
+- marginalization (`drop`) when its track ends: its rows and columns are removed.
+With first-estimate Jacobians every Jacobian is taken at the first estimates (the landmark's
+``lam_fej``, relative to its anchor's first estimate, and the clones' first estimates).
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from msckf_jax.core.geometry import quat_to_rot, skew
+from msckf_jax.core.linalg import inv_spd
+from msckf_jax.core.state import (
+    CLONE_DIM,
+    IMU_DIM,
+    LANDMARK_DIM,
+    FilterState,
+    LandmarkMap,
+    clone_rows,
+    landmark_rows,
+)
+from msckf_jax.core.update import (
+    PointInit,
+    apply_correction,
+    chi2_quantile_95,
+    project,
+    projection_jacobian,
+)
+
+
+def _safe_rho(rho):
+    return jnp.where(jnp.abs(rho) < 1e-12, 1e-12, rho)
+
+
+def anchored_to_point(lam, q_nA, p_nA):
+    """``p_f_n`` (3,) m of the anchored inverse depth ``lam`` in the camera ``(q_nA, p_nA)``."""
+    return p_nA + quat_to_rot(q_nA) @ (jnp.array([lam[0], lam[1], 1.0]) / _safe_rho(lam[2]))
+
+
+def point_to_anchored(p_f_n, q_nA, p_nA):
+    """``lam`` (3,) of the point ``p_f_n`` (m, in n) in the camera ``(q_nA, p_nA)``."""
+    p_A = quat_to_rot(q_nA).T @ (p_f_n - p_nA)
+    z = jnp.where(jnp.abs(p_A[2]) < 1e-9, 1e-9, p_A[2])
+    return jnp.array([p_A[0] / z, p_A[1] / z, 1.0 / z])
+
+
+def point_error_jacobians(lam, q_nA, p_nA):
+    """``D_lam`` (3x3), ``D_A`` (3x6): the error of `anchored_to_point` per landmark error and
+    anchor error ``[phi_A, dp_A]``. With ``f = [a, b, 1] / rho``:
+    ``D_lam = R_nA df/dlam``, ``D_A = [[(R_nA f) x], I]``."""
+    R_nA = quat_to_rot(q_nA)
+    rho = _safe_rho(lam[2])
+    f = jnp.array([lam[0], lam[1], 1.0]) / rho
+    J_f = jnp.array([[1 / rho, 0.0, -lam[0] / rho**2],
+                     [0.0, 1 / rho, -lam[1] / rho**2],
+                     [0.0, 0.0, -1 / rho**2]])
+    return R_nA @ J_f, jnp.concatenate([skew(R_nA @ f), jnp.eye(3)], axis=1)
+
+
+def anchored_error_jacobians(p_f_n, q_nA, p_nA):
+    """``M_f`` (3x3), ``M_A`` (3x6): the error of `point_to_anchored` per point error and anchor
+    error. With ``p_A = R_An d``, ``d = p_f_n - p_nA`` and ``J`` the derivative of
+    ``[x/z, y/z, 1/z]``: ``M_f = J R_An``, ``M_A = -J R_An [[d x], I]``."""
+    R_An = quat_to_rot(q_nA).T
+    d = p_f_n - p_nA
+    x, y, z = R_An @ d
+    z = jnp.where(jnp.abs(z) < 1e-9, 1e-9, z)
+    J = jnp.array([[1 / z, 0.0, -x / z**2],
+                   [0.0, 1 / z, -y / z**2],
+                   [0.0, 0.0, -1 / z**2]])
+    M_f = J @ R_An
+    return M_f, -M_f @ jnp.concatenate([skew(d), jnp.eye(3)], axis=1)
+
+
+class LandmarkBlocks(NamedTuple):
+    """One landmark observation's linearized measurement."""
+
+    r: jnp.ndarray  # (2,) residual z - z_hat
+    H_c: jnp.ndarray  # (2, 6) d z / d error of the observing clone
+    H_A: jnp.ndarray  # (2, 6) d z / d error of the anchor clone (add H_c when it observes)
+    H_lam: jnp.ndarray  # (2, 3) d z / d landmark error
+
+
+def landmark_residual(xy, lam, q_nA, p_nA, q_nc, p_nc):
+    """``z - z_hat`` (2,) of the landmark seen at ``xy`` by the camera ``(q_nc, p_nc)``."""
+    p_f = anchored_to_point(lam, q_nA, p_nA)
+    return xy - project(quat_to_rot(q_nc).T @ (p_f - p_nc))
+
+
+def landmark_blocks(xy, lam, q_nA, p_nA, q_nc, p_nc) -> LandmarkBlocks:
+    """Residual and Jacobians of one observation: ``H_c = J R_cn [[d x], I]`` as for an MSCKF
+    feature, ``H_A = -J R_cn D_A``, ``H_lam = -J R_cn D_lam`` (`point_error_jacobians`)."""
+    p_f = anchored_to_point(lam, q_nA, p_nA)
+    R_cn = quat_to_rot(q_nc).T
+    d = p_f - p_nc
+    J_pi = projection_jacobian(R_cn @ d)
+    H_p = J_pi @ R_cn
+    D_lam, D_A = point_error_jacobians(lam, q_nA, p_nA)
+    return LandmarkBlocks(xy - project(R_cn @ d),
+                          jnp.concatenate([H_p @ skew(d), H_p], axis=1), -H_p @ D_A,
+                          -H_p @ D_lam)
+
+
+def replace_rows(P, G, mask, Q):
+    """``T P T^T + Q``: ``T`` is the identity except the landmark rows where ``mask`` (3L,),
+    which are ``G`` (3L x n); ``Q`` (3L x 3L) is added where both rows are masked. Costs two
+    (3L x n x n) products, not a dense ``T P T^T``."""
+    start = P.shape[0] - G.shape[0]
+    m = mask[:, None]
+    X = P.at[start:, :].set(jnp.where(m, G @ P, P[start:, :]))
+    Y = X.at[:, start:].set(jnp.where(m.T, X @ G.T, X[:, start:]))
+    Y = Y.at[start:, start:].add(jnp.where(m & m.T, Q, 0.0))
+    return 0.5 * (Y + Y.T)
+
+
+def _clone_columns(slots, blocks, N: int):
+    """(..., k, 6N): each (k x 6) block of ``blocks`` (..., k, 6) in the columns of its slot."""
+    one_hot = jax.nn.one_hot(slots, N, dtype=blocks.dtype)
+    return jnp.einsum("...n,...kc->...knc", one_hot, blocks).reshape(
+        blocks.shape[:-1] + (CLONE_DIM * N,))
+
+
+def _landmark_columns(blocks, L: int):
+    """(L, k, 3L): landmark ``l``'s (k x 3) block of ``blocks`` (L, k, 3) in its own columns."""
+    return jnp.einsum("lm,lkc->lkmc", jnp.eye(L, dtype=blocks.dtype), blocks).reshape(
+        blocks.shape[0], blocks.shape[1], LANDMARK_DIM * L)
+
+
+def _newest_clone(clones, excluded):
+    """The window slot of the newest valid clone other than ``excluded``, and whether one
+    exists."""
+    frames = jnp.where(clones.valid & (jnp.arange(clones.valid.shape[0]) != excluded),
+                       clones.frame, -1)
+    return jnp.argmax(frames).astype(jnp.int32), jnp.max(frames) >= 0
+
+
+def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej: bool):
+    """Delayed initialization of the landmarks ``promote_slot`` (K,) from the update rows where
+    ``promote`` (K,) and the row is usable; anchored in the newest clone. Returns the state."""
+    c, lm = state.clones, state.landmarks
+    N, L = c.valid.shape[0], lm.valid.shape[0]
+    anchor, _ = _newest_clone(c, -1)
+    q_A, p_A = c.q_nc[anchor], c.p_nc[anchor]
+    q_A_fej, p_A_fej = c.q_nc_fej[anchor], c.p_nc_fej[anchor]
+    lam = jax.vmap(lambda p: point_to_anchored(p, q_A, p_A))(points.p_f_n)
+    lam_fej = jax.vmap(lambda p: point_to_anchored(p, q_A_fej, p_A_fej))(points.p_f_n)
+    lin_q, lin_p = (q_A_fej, p_A_fej) if fej else (q_A, p_A)
+    M_f, M_A = jax.vmap(lambda p: anchored_error_jacobians(p, lin_q, lin_p))(points.p_f_n)
+    # dlam = M_f (gain dx_c + w) + M_A dx_A
+    C = jnp.einsum("kij,kjc->kic", M_f, points.gain) + _clone_columns(anchor, M_A, N)
+    Q = jnp.einsum("kij,kjl,kml->kim", M_f, points.cov, M_f)
+    use = promote & points.usable & ~lm.valid[promote_slot]
+    # gather each promoted row into its slot (a slot takes at most one row per frame)
+    into = jax.nn.one_hot(jnp.where(use, promote_slot, L), L, dtype=C.dtype)  # (K, L)
+    taken = jnp.sum(into, axis=0) > 0
+    C_l = jnp.einsum("kl,kic->lic", into, C)
+    Q_l = jnp.einsum("kl,kij->lij", into, Q)
+    n = state.P.shape[0]
+    G = jnp.zeros((L, LANDMARK_DIM, n)).at[:, :, clone_rows(N)].set(C_l).reshape(-1, n)
+    mask = jnp.repeat(taken, LANDMARK_DIM)
+    Q_full = jax.scipy.linalg.block_diag(*Q_l) if L > 0 else jnp.zeros((0, 0))
+    P = replace_rows(state.P, G, mask, Q_full)
+    pick = lambda x, old: jnp.where(taken[:, None], jnp.einsum("kl,ki->li", into, x), old)  # noqa: E731
+    landmarks = LandmarkMap(pick(lam, lm.lam), pick(lam_fej, lm.lam_fej),
+                            jnp.where(taken, anchor, lm.anchor), lm.valid | taken)
+    return state._replace(P=P, landmarks=landmarks)
+
+
+def change_anchor(lam, q_old, p_old, q_new, p_new):
+    """``lam`` (3,) in the anchor ``(q_old, p_old)`` re-expressed in ``(q_new, p_new)``."""
+    return point_to_anchored(anchored_to_point(lam, q_old, p_old), q_new, p_new)
+
+
+def change_anchor_jacobians(lam, q_old, p_old, q_new, p_new):
+    """``G_lam`` (3x3), ``G_old`` (3x6), ``G_new`` (3x6): the error of `change_anchor` per the
+    landmark's, the old anchor's and the new anchor's errors (`point_error_jacobians` then
+    `anchored_error_jacobians`)."""
+    D_lam, D_A = point_error_jacobians(lam, q_old, p_old)
+    M_f, M_A = anchored_error_jacobians(anchored_to_point(lam, q_old, p_old), q_new, p_new)
+    return M_f @ D_lam, M_f @ D_A, M_A
+
+
+def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
+    """Move every landmark anchored in clone ``slot`` to the newest other clone (before
+    ``slot`` is marginalized); one without another clone is dropped."""
+    c, lm = state.clones, state.landmarks
+    N, L = c.valid.shape[0], lm.valid.shape[0]
+    new, exists = _newest_clone(c, slot)
+    a = lm.anchor
+    lam = jax.vmap(change_anchor, (0, 0, 0, None, None))(lm.lam, c.q_nc[a], c.p_nc[a],
+                                                          c.q_nc[new], c.p_nc[new])
+    lam_fej = jax.vmap(change_anchor, (0, 0, 0, None, None))(
+        lm.lam_fej, c.q_nc_fej[a], c.p_nc_fej[a], c.q_nc_fej[new], c.p_nc_fej[new])
+    q, p, x = (c.q_nc_fej, c.p_nc_fej, lm.lam_fej) if fej else (c.q_nc, c.p_nc, lm.lam)
+    G_lam, G_old, G_new = jax.vmap(change_anchor_jacobians, (0, 0, 0, None, None))(
+        x, q[a], p[a], q[new], p[new])
+    G = jnp.concatenate([jnp.zeros((L, LANDMARK_DIM, IMU_DIM)),
+                         _clone_columns(a, G_old, N) + _clone_columns(new, G_new, N),
+                         _landmark_columns(G_lam, L)], axis=2).reshape(-1, state.P.shape[0])
+    move = lm.valid & (a == slot)
+    keep = move & exists
+    P = replace_rows(state.P, G, jnp.repeat(keep, LANDMARK_DIM),
+                     jnp.zeros((LANDMARK_DIM * L, LANDMARK_DIM * L)))
+    landmarks = LandmarkMap(jnp.where(keep[:, None], lam, lm.lam),
+                            jnp.where(keep[:, None], lam_fej, lm.lam_fej),
+                            jnp.where(keep, new, a), lm.valid)
+    return drop(state._replace(P=P, landmarks=landmarks), move & ~exists)
+
+
+def drop(state: FilterState, mask) -> FilterState:
+    """Marginalize the landmarks where ``mask`` (L,): zero their rows and columns."""
+    start = landmark_rows(state.clones.valid.shape[0]).start
+    keep = jnp.concatenate([jnp.ones(start, bool), jnp.repeat(~mask, LANDMARK_DIM)])
+    P = state.P * keep[:, None] * keep[None, :]
+    lm = state.landmarks
+    return state._replace(P=P, landmarks=lm._replace(valid=lm.valid & ~mask))
+
+
+def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
+    """EKF update with this frame's observations ``xy`` (L, 2) (normalized image units) of the
+    landmarks where ``seen`` (L,), by the clone in window ``slot``; each observation gated at
+    the 95 % chi-square (2 dof) quantile alone. Returns (state, used (L,) bool, nis (L,))."""
+    c, lm = state.clones, state.landmarks
+    N, L = c.valid.shape[0], lm.valid.shape[0]
+    active = lm.valid & seen
+    # empty slots get a finite stand-in (unit inverse depth ahead of the anchor)
+    lam = jnp.where(lm.valid[:, None], lm.lam, jnp.array([0.0, 0.0, 1.0]))
+    lam_fej = jnp.where(lm.valid[:, None], lm.lam_fej, jnp.array([0.0, 0.0, 1.0]))
+    if fej:
+        blocks = jax.vmap(lambda z, x, a: landmark_blocks(
+            z, x, c.q_nc_fej[a], c.p_nc_fej[a], c.q_nc_fej[slot], c.p_nc_fej[slot]))(
+            xy, lam_fej, lm.anchor)
+        blocks = blocks._replace(r=jax.vmap(lambda z, x, a: landmark_residual(
+            z, x, c.q_nc[a], c.p_nc[a], c.q_nc[slot], c.p_nc[slot]))(xy, lam, lm.anchor))
+    else:
+        blocks = jax.vmap(lambda z, x, a: landmark_blocks(
+            z, x, c.q_nc[a], c.p_nc[a], c.q_nc[slot], c.p_nc[slot]))(xy, lam, lm.anchor)
+    H_c = _clone_columns(jnp.full(L, slot), blocks.H_c, N) + _clone_columns(
+        lm.anchor, blocks.H_A, N)
+    H = jnp.concatenate([jnp.zeros((L, 2, IMU_DIM)), H_c,
+                         _landmark_columns(blocks.H_lam, L)], axis=2)  # (L, 2, n)
+    P = state.P
+    HP = jnp.einsum("lkn,nm->lkm", H, P)
+    S_own = jnp.einsum("lkn,ljn->lkj", HP, H) + sigma2 * jnp.eye(2)
+    nis = jnp.einsum("lk,lkj,lj->l", blocks.r, jax.vmap(inv_spd)(S_own), blocks.r)
+    used = active & (nis < chi2_quantile_95(2))
+    w = used.astype(P.dtype)
+    H = (H * w[:, None, None]).reshape(2 * L, -1)
+    r = (blocks.r * w[:, None]).reshape(2 * L)
+    HP = H @ P
+    S = HP @ H.T + sigma2 * jnp.eye(2 * L)
+    K = jnp.linalg.solve(S, HP).T  # P H^T S^-1 (S symmetric)
+    P_new = P - K @ HP
+    state = apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)
+    return state, used, jnp.where(used, nis, 0.0)
