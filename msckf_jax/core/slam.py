@@ -224,6 +224,15 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
     return drop(state._replace(P=P, landmarks=landmarks), move & ~exists)
 
 
+@jax.jit
+def landmark_positions(state: FilterState):
+    """(L, 3) m: each landmark's point in n, NaN in empty slots."""
+    c, lm = state.clones, state.landmarks
+    a = lm.anchor
+    p = jax.vmap(anchored_to_point)(lm.lam, c.q_nc[a], c.p_nc[a])
+    return jnp.where(lm.valid[:, None], p, jnp.nan)
+
+
 def drop(state: FilterState, mask) -> FilterState:
     """Marginalize the landmarks where ``mask`` (L,): zero their rows and columns."""
     start = landmark_rows(state.clones.valid.shape[0]).start

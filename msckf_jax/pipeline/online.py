@@ -16,6 +16,7 @@ from msckf_jax.core.augment import camera_pose
 from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.filter import make_filter
 from msckf_jax.core.geometry import quat_to_rot
+from msckf_jax.core.slam import landmark_positions
 from msckf_jax.core.state import POS, FilterState, FrameReport, NavState
 from msckf_jax.datasets.sequence import ImuSamples, Sequence
 from msckf_jax.datasets.tracks import TrackSequence
@@ -38,6 +39,7 @@ class RunResult(NamedTuple):
     q_nb: np.ndarray  # (Nf, 4)
     v_n: np.ndarray  # (Nf, 3)
     P_imu: np.ndarray  # (Nf, 15, 15) covariance of the IMU error state
+    landmarks_n: np.ndarray  # (Nf, L, 3) m, each landmark slot's point after the frame (NaN: empty)
     reports: FrameReport  # stacked per frame
     too_short: int  # due features not used: too few observations
     over_capacity: int  # due features not used: more than the update capacity in a frame
@@ -108,7 +110,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     filt = make_filter(config)
     state, plans = filt.init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
-    out_t, out_p, out_q, out_v, out_s, reports = [], [], [], [], [], []
+    out_t, out_p, out_q, out_v, out_s, out_l, reports = [], [], [], [], [], [], []
+    no_landmarks = np.zeros((0, 3))
     too_short, over_capacity, resets, restarts, gated_streak = 0, 0, 0, 0, 0
     good_nav = jax.device_get(nav0)
     t_now = float(nav0.t)
@@ -148,8 +151,11 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         too_short += stats.too_short
         over_capacity += stats.over_capacity
         state, report = filt.on_frame(state, plan, noise)
-        nav, P_imu, report = jax.device_get((state.nav, state.P[:15, :15], report))
-        gated_streak = 0 if report.used > 0 else gated_streak + int(report.gated > 0)
+        nav, P_imu, report, points = jax.device_get((
+            state.nav, state.P[:15, :15], report,
+            landmark_positions(state) if fcfg.max_slam_features else no_landmarks))
+        fused = report.used > 0 or report.slam_used > 0
+        gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
         diverged = divergence(nav, P_imu, gated_streak, fcfg)
         if diverged is not None:
             resets += 1
@@ -164,14 +170,15 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         out_q.append(nav.q_nb)
         out_v.append(nav.v_n)
         out_s.append(P_imu)
+        out_l.append(points)
         reports.append(report)
         if progress is not None:
             progress(t_frame, nav)
     wall = time.perf_counter() - start
     stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
     return RunResult(np.asarray(out_t), np.asarray(out_p), np.asarray(out_q), np.asarray(out_v),
-                     np.asarray(out_s), stacked, too_short, over_capacity, resets, restarts,
-                     wall)
+                     np.asarray(out_s), np.asarray(out_l).reshape(len(out_t), -1, 3), stacked,
+                     too_short, over_capacity, resets, restarts, wall)
 
 
 def warn_stderr(message: str) -> None:

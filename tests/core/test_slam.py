@@ -269,3 +269,22 @@ def test_drop_removes_the_rows(config):
     assert not bool(out.landmarks.valid[1])
     assert not np.any(np.asarray(out.P[-3:])) and not np.any(np.asarray(out.P[:, -3:]))
     assert np.array_equal(out.P[:-3, :-3], state.P[:-3, :-3])
+
+
+def test_landmark_jacobians_annihilate_the_unobservable_directions():
+    """A global translation, or a rotation about gravity, of every clone and the point leaves
+    the anchored inverse depth unchanged and no measurement changes: at one linearization
+    point (what first-estimate Jacobians keep), ``H_c N_c + H_A N_A = 0`` for the clone errors
+    ``N`` of the move (estimate minus truth) and no landmark error."""
+    rng = np.random.default_rng(10)
+    (q_A, p_A), (q_c, p_c) = _pose(rng), _pose(rng)
+    b = slam.landmark_blocks(jnp.zeros(2), jnp.asarray(LAMBDAS[1]), q_A, p_A, q_c, p_c)
+    e_z, shift = np.array([0.0, 0.0, 1.0]), rng.normal(size=3)
+    translation = [np.concatenate([np.zeros(3), shift])] * 2
+    yaw = [np.concatenate([-e_z, np.cross(e_z, p)]) for p in (p_c, p_A)]  # phi = -e_z
+    for N_c, N_A in (translation, yaw):
+        assert np.abs(b.H_c @ N_c + b.H_A @ N_A).max() < 1e-12
+    # a Jacobian at another anchor estimate than the observer's breaks it
+    other = slam.landmark_blocks(jnp.zeros(2), jnp.asarray(LAMBDAS[1]), q_A, p_A + 0.1, q_c, p_c)
+    assert np.abs(b.H_c @ np.concatenate([-e_z, np.cross(e_z, p_c)])
+                  + other.H_A @ np.concatenate([-e_z, np.cross(e_z, p_A)])).max() > 1e-6

@@ -1,5 +1,6 @@
 """The backend on the real EuRoC V1_01 tracks (30 s, 601 frames), from the ground-truth start."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -16,21 +17,32 @@ from msckf_jax.pipeline.planning import bucket_sizes
 from tests.helpers import compiled_variants
 
 
+def v101_run_start(tracks, gt):
+    return nav_state_at(gt, float(tracks.frame_t[0]))
+
+
 @pytest.fixture(scope="module")
 def v101_run(v101_tracks, v101_groundtruth, config):
-    nav0 = nav_state_at(v101_groundtruth, float(v101_tracks.frame_t[0]))
-    return run_tracks(v101_tracks, config, nav0)
+    return run_tracks(v101_tracks, config, v101_run_start(v101_tracks, v101_groundtruth))
 
 
-def test_ate_on_real_tracks(v101_run, v101_groundtruth):
-    ate = ate_rmse(poses(v101_run.t, v101_run.p_n, v101_run.q_nb), v101_groundtruth)
-    print(f"\n[V1_01 30 s, --init gt] ATE RMSE {ate:.4f} m, "
-          f"features used {v101_run.reports.used.sum()}, "
-          f"NIS/dof {v101_run.reports.nis.sum() / v101_run.reports.dof.sum():.3f}")
+def test_ate_on_real_tracks(v101_run, v101_tracks, v101_groundtruth, config):
+    """With landmarks (the default, 25) below GTSAM's EqVIO on the same tracks (0.027 m);
+    MSCKF features alone below OpenVINS's MSCKF (FEJ, ZUPT) on them (0.050 m)."""
+    msckf_only = run_tracks(v101_tracks, dataclasses.replace(config, filter=dataclasses.replace(
+        config.filter, max_slam_features=0)), v101_run_start(v101_tracks, v101_groundtruth))
+    ate, ate_msckf = (ate_rmse(poses(r.t, r.p_n, r.q_nb), v101_groundtruth)
+                      for r in (v101_run, msckf_only))
+    r = v101_run.reports
+    print(f"\n[V1_01 30 s, --init gt] ATE RMSE {ate:.4f} m with landmarks (MSCKF only "
+          f"{ate_msckf:.4f} m), features used {r.used.sum()}, landmark updates "
+          f"{r.slam_used.sum()}, NIS/dof {r.nis.sum() / r.dof.sum():.3f}, landmark NIS/dof "
+          f"{r.slam_nis.sum() / (2 * r.slam_used.sum()):.3f}")
     assert len(v101_run.t) == 601
     assert np.all(np.isfinite(v101_run.p_n)) and np.all(np.isfinite(v101_run.P_imu))
-    assert ate <= 0.050  # OpenVINS (MSCKF features, FEJ, with ZUPT) on the same tracks: 0.050 m
-    assert v101_run.reports.used.sum() > 300
+    assert ate <= 0.027 and ate_msckf <= 0.050
+    assert r.used.sum() > 100 and r.slam_used.sum() > 2000 and r.landmarks.max() <= 25
+    assert msckf_only.reports.used.sum() > 300 and msckf_only.reports.slam_used.sum() == 0
 
 
 def test_still_start_is_held(v101_run, v101_groundtruth):

@@ -1,5 +1,7 @@
 """The compiled scan replay against the step-by-step filter on the real V1_01 tracks."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -30,18 +32,25 @@ def assert_replay_equals_step_by_step(tracks, nav0, padded, config):
     assert ref.resets == 0 and len(ref.t) == padded.t.shape[0]
     for name in ("p_n", "q_nb", "v_n", "P_imu"):
         assert np.max(np.abs(np.asarray(getattr(out, name)) - getattr(ref, name))) < 1e-9, name
-    for name in ("used", "gated", "failed", "dof", "still"):
+    for name in ("used", "gated", "failed", "dof", "still", "slam_used", "landmarks"):
         assert np.array_equal(np.asarray(getattr(out.reports, name)),
                               getattr(ref.reports, name)), name
-    np.testing.assert_allclose(np.asarray(out.reports.nis), ref.reports.nis, rtol=1e-9,
-                               atol=1e-9)
+    for name in ("nis", "slam_nis"):
+        np.testing.assert_allclose(np.asarray(getattr(out.reports, name)),
+                                   getattr(ref.reports, name), rtol=1e-9, atol=1e-9)
     return ref
 
 
-def test_replay_equals_step_by_step(first_slice, config):
-    """The first 6 s (still start with ZUPT, then take-off): same numbers as run_tracks."""
-    ref = assert_replay_equals_step_by_step(*first_slice, config)
+@pytest.mark.parametrize("landmarks", [0, 25])
+def test_replay_equals_step_by_step(v101_tracks, v101_groundtruth, config, landmarks):
+    """The first 6 s (still start with ZUPT, then take-off): same numbers as run_tracks, with
+    and without landmarks."""
+    config = dataclasses.replace(config, filter=dataclasses.replace(
+        config.filter, max_slam_features=landmarks))
+    ref = assert_replay_equals_step_by_step(
+        *real_slice(v101_tracks, v101_groundtruth, config, 0.0), config)
     assert ref.reports.still.any() and ref.reports.used.sum() > 0
+    assert (ref.reports.slam_used.sum() > 0) == (landmarks > 0)
 
 
 def test_whole_real_replay_equals_step_by_step(v101_tracks, v101_groundtruth, config):
@@ -50,7 +59,8 @@ def test_whole_real_replay_equals_step_by_step(v101_tracks, v101_groundtruth, co
     padded = prepare(v101_tracks, config, nav0)
     assert padded.imu.dt.shape[1] < config.filter.max_imu_per_frame  # trimmed to the need
     ref = assert_replay_equals_step_by_step(v101_tracks, nav0, padded, config)
-    assert len(ref.t) == 601 and ref.reports.used.sum() > 300
+    assert len(ref.t) == 601 and ref.reports.used.sum() > 100
+    assert ref.reports.slam_used.sum() > 2000
 
 
 def test_one_compilation_per_shape(first_slice, v101_tracks, v101_groundtruth, config):
