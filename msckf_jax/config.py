@@ -145,6 +145,11 @@ class Config:
             raise ValueError("filter.max_slam_features must be 0 or more")
 
 
+def with_filter(config: Config, **changes) -> Config:
+    """``config`` with the ``filter:`` settings ``changes`` (e.g. ``max_slam_features=0``)."""
+    return dataclasses.replace(config, filter=dataclasses.replace(config.filter, **changes))
+
+
 def _read_yaml(path: Path) -> dict:
     """YAML mapping of a file; tolerates the OpenCV/Kalibr ``%YAML:1.0`` first line."""
     try:

@@ -1,4 +1,8 @@
-"""Shared fixtures: the real EuRoC V1_01 data shipped with the package."""
+"""Shared fixtures: the real EuRoC V1_01 data shipped with the package. Commands run inside
+the tests keep their compiled programs in a temporary cache, not the user's."""
+
+import os
+import tempfile
 
 import pytest
 
@@ -6,6 +10,8 @@ from msckf_jax.config import default_config_path, load_config
 from msckf_jax.datasets import shipped
 from msckf_jax.datasets.groundtruth import load_groundtruth
 from msckf_jax.datasets.tracks import load_tracks
+
+os.environ["MSCKF_JAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="msckf_jax_test_cache_")
 
 
 @pytest.fixture(scope="session")

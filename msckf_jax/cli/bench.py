@@ -1,6 +1,6 @@
-"""``msckf-jax bench``: timings of the frontend by stage, propagation, one frame's update, a
-whole replay, the compiled scan replay with its gradient, and vmapped Monte-Carlo runs (this
-CPU).
+"""``msckf-jax bench``: timings of the frontend by stage, propagation, one frame's update and a
+whole step-by-step replay (with 0, 25 and 50 landmark slots by default), the compiled scan
+replay with its gradient, and vmapped Monte-Carlo runs (this CPU).
 
 The frontend part plays the shipped EuRoC V1_01 frames (752x480) forwards and backwards, so
 every step tracks the previous image; the first steps warm up the compiled camera functions
@@ -16,18 +16,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from msckf_jax.config import default_config_path, load_config
+from msckf_jax.config import default_config_path, load_config, with_filter
 from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.filter import make_filter
 from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.core.state import FramePlan, ImuChunk, nav_state
 from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS, shipped
 from msckf_jax.datasets.euroc import iter_images
-from msckf_jax.datasets.groundtruth import load_groundtruth
+from msckf_jax.datasets.groundtruth import load_groundtruth, poses
 from msckf_jax.datasets.tracks import load_tracks
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
 from msckf_jax.pipeline import tuning
 from msckf_jax.pipeline.consistency import simulated_batch
+from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_tracks
 from msckf_jax.pipeline.replay import prepare, replay_batch, replay_program
@@ -136,7 +137,8 @@ def bench_replay(config) -> dict:
     duration = float(tracks.frame_t[-1] - tracks.frame_t[0])
     return {"replay_first_s": first.wall_s, "replay_s": second.wall_s,
             "replay_ms_per_frame": 1e3 * second.wall_s / len(second.t),
-            "realtime_factor": duration / second.wall_s}
+            "realtime_factor": duration / second.wall_s,
+            "replay_ate_m": ate_rmse(poses(second.t, second.p_n, second.q_nb), gt)}
 
 
 def bench_scan(config) -> dict:
@@ -171,7 +173,11 @@ def bench_monte_carlo(config, runs=32, duration_s=10.0) -> dict:
 
 def run_bench(args) -> int:
     config = load_config(default_config_path())
-    parts = [bench_frontend, bench_propagation, bench_on_frame, bench_replay, bench_scan]
+    parts = [bench_frontend, bench_propagation]
+    for landmarks in args.landmarks:  # the cost of SLAM features: on_frame and a whole replay
+        parts += [lambda c, n=landmarks: {**bench_on_frame(with_filter(c, max_slam_features=n)),
+                                          **bench_replay(with_filter(c, max_slam_features=n))}]
+    parts.append(bench_scan)
     if args.mc_runs > 0:
         parts.append(lambda c: bench_monte_carlo(c, args.mc_runs, args.mc_seconds))
     for part in parts:
@@ -189,4 +195,7 @@ def add_parser(subparsers) -> None:
                    help="vmapped Monte-Carlo runs (default 32; 0 skips them)")
     p.add_argument("--mc-seconds", type=float, default=10.0,
                    help="simulated seconds per Monte-Carlo run (default 10)")
+    p.add_argument("--landmarks", type=lambda s: [int(x) for x in s.split(",")],
+                   default=[0, 25, 50], help="landmark capacities (filter.max_slam_features) "
+                   "to time on_frame and the step-by-step replay with (default 0,25,50)")
     p.set_defaults(func=run_bench)

@@ -15,13 +15,28 @@ from msckf_jax.core.update import msckf_update, try_zero_velocity
 from msckf_jax.core.window import clear_rows, marginalize, record_observations
 
 
+class FrameStages(NamedTuple):
+    """``on_frame`` in three (unjitted) stages, so that a caller can vary the update size of
+    the middle one alone (`msckf_jax.pipeline.replay.bucketed_on_frame`):
+    ``before(state, plan, noise) -> (state, still)`` drops lost landmarks and tries the
+    zero-velocity update; ``update(state, plan, noise) -> (state, report)`` is the MSCKF update
+    of the plan's rows and the landmarks they initialize; ``after(state, plan, noise, report)
+    -> (state, report)`` clears the used rows, re-anchors and marginalizes the leaving clone,
+    clones this frame and updates the landmarks it sees."""
+
+    before: callable
+    update: callable
+    after: callable
+
+
 class Filter(NamedTuple):
     """``init(nav, noise) -> state``; ``propagate(state, chunk, noise)``;
-    ``on_frame(state, plan, noise) -> (state, report)``."""
+    ``on_frame(state, plan, noise) -> (state, report)`` (jitted), and its `FrameStages`."""
 
     init: callable
     propagate: callable
     on_frame: callable
+    stages: FrameStages
 
 
 def make_filter(config: Config) -> Filter:
@@ -37,7 +52,6 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
     R_bc, p_bc = camera.R_bc, camera.p_bc  # numpy: constants even when first built in a trace
     fu, fv = camera.intrinsics[:2]
     focal = 0.5 * (fu + fv)
-
     L = fcfg.max_slam_features
 
     def init(nav: NavState, noise) -> FilterState:
@@ -46,40 +60,40 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
     def propagate(state, chunk, noise):
         return ins.propagate(state, chunk, noise, gravity, fcfg.fej)
 
-    def on_frame(state: FilterState, plan: FramePlan, noise):
-        sigma2 = (noise.pixel_noise / focal) ** 2
+    def before(state: FilterState, plan: FramePlan, noise):
         if L > 0:
             state = slam.drop(state, plan.landmark_drop)
-        state, still = jax.lax.cond(  # the filter's tests only where the host saw a still frame
+        return jax.lax.cond(  # the filter's tests only where the host saw a still frame
             plan.still,
             lambda s: try_zero_velocity(s, plan.gyro_mean_b, plan.accel_mean_b, plan.window_s,
                                         noise, gravity, fcfg.zupt_noise_multiplier),
             lambda s: (s, jnp.bool_(False)), state)
-        if plan.update_rows.shape[0] > 0:
-            state, rep, points = msckf_update(state, plan.update_rows, plan.update_valid, noise,
-                                              fcfg, focal)
-            if L > 0:
-                state = slam.initialize(state, points, plan.promote, plan.promote_slot,
-                                        fcfg.fej)
-            tried = plan.update_valid
-            triangulated = tried & (rep.status == OK)
-            report = FrameReport(
-                used=jnp.sum(rep.accepted),
-                gated=jnp.sum(triangulated & ~rep.accepted),
-                failed=jnp.sum(tried & (rep.status != OK)),
-                nis=jnp.sum(jnp.where(rep.accepted, rep.nis, 0.0)),
-                dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
-                nis_all=jnp.sum(jnp.where(triangulated, rep.nis, 0.0)),
-                dof_all=jnp.sum(jnp.where(triangulated, rep.dof, 0)),
-                still=still,
-                logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
-                slam_used=jnp.zeros((), int), slam_nis=jnp.zeros(()),
-                landmarks=jnp.zeros((), int),
-            )
-        else:
-            zero = jnp.zeros((), int)  # the dtype of the sums above
-            report = FrameReport(zero, zero, zero, jnp.zeros(()), zero, jnp.zeros(()), zero,
-                                 still, jnp.zeros(()), zero, jnp.zeros(()), zero)
+
+    def update(state: FilterState, plan: FramePlan, noise):
+        zero_i, zero_f = jnp.zeros((), int), jnp.zeros(())  # the dtypes of the sums below
+        if plan.update_rows.shape[0] == 0:
+            return state, FrameReport(zero_i, zero_i, zero_i, zero_f, zero_i, zero_f, zero_i,
+                                      jnp.bool_(False), zero_f, zero_i, zero_f, zero_i)
+        state, rep, points = msckf_update(state, plan.update_rows, plan.update_valid, noise,
+                                          fcfg, focal)
+        if L > 0:
+            state = slam.initialize(state, points, plan.promote, plan.promote_slot, fcfg.fej)
+        tried = plan.update_valid
+        triangulated = tried & (rep.status == OK)
+        return state, FrameReport(
+            used=jnp.sum(rep.accepted),
+            gated=jnp.sum(triangulated & ~rep.accepted),
+            failed=jnp.sum(tried & (rep.status != OK)),
+            nis=jnp.sum(jnp.where(rep.accepted, rep.nis, 0.0)),
+            dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
+            nis_all=jnp.sum(jnp.where(triangulated, rep.nis, 0.0)),
+            dof_all=jnp.sum(jnp.where(triangulated, rep.dof, 0)),
+            still=jnp.bool_(False),
+            logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
+            slam_used=zero_i, slam_nis=zero_f, landmarks=zero_i,
+        )
+
+    def after(state: FilterState, plan: FramePlan, noise, report: FrameReport):
         state = clear_rows(state, plan.clear)
         state = jax.lax.cond(state.clones.valid[plan.slot], lambda s: marginalize(
             slam.reanchor(s, plan.slot, fcfg.fej) if L > 0 else s, plan.slot), lambda s: s,
@@ -87,11 +101,16 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
         state = augment(state, plan.slot, plan.frame, R_bc, p_bc, fcfg.fej)
         state = record_observations(state, plan.slot, plan.xy, plan.seen)
         if L > 0:
+            sigma2 = (noise.pixel_noise / focal) ** 2
             state, used, nis = slam.update(state, plan.slot, plan.landmark_xy,
                                            plan.landmark_seen, sigma2, fcfg.fej)
             report = report._replace(slam_used=jnp.sum(used), slam_nis=jnp.sum(nis),
                                      landmarks=jnp.sum(state.landmarks.valid))
         return state, report
 
-    return Filter(init, jax.jit(propagate), jax.jit(on_frame))
+    def on_frame(state: FilterState, plan: FramePlan, noise):
+        state, still = before(state, plan, noise)
+        state, report = update(state, plan, noise)
+        return after(state, plan, noise, report._replace(still=still))
 
+    return Filter(init, jax.jit(propagate), jax.jit(on_frame), FrameStages(before, update, after))

@@ -118,14 +118,15 @@ def landmark_blocks(xy, lam, q_nA, p_nA, q_nc, p_nc) -> LandmarkBlocks:
                           -H_p @ D_lam)
 
 
-def replace_rows(P, G, mask, Q):
+def replace_rows(P, G, mask, Q, cols: slice):
     """``T P T^T + Q``: ``T`` is the identity except the landmark rows where ``mask`` (3L,),
-    which are ``G`` (3L x n); ``Q`` (3L x 3L) is added where both rows are masked. Costs two
-    (3L x n x n) products, not a dense ``T P T^T``."""
+    which are ``G`` (3L x c) on the covariance columns ``cols`` (c of them) and zero elsewhere;
+    ``Q`` (3L x 3L) is added where both rows are masked. Costs two (3L x c x n) products, not a
+    dense ``T P T^T``."""
     start = P.shape[0] - G.shape[0]
     m = mask[:, None]
-    X = P.at[start:, :].set(jnp.where(m, G @ P, P[start:, :]))
-    Y = X.at[:, start:].set(jnp.where(m.T, X @ G.T, X[:, start:]))
+    X = P.at[start:, :].set(jnp.where(m, G @ P[cols, :], P[start:, :]))
+    Y = X.at[:, start:].set(jnp.where(m.T, X[:, cols] @ G.T, X[:, start:]))
     Y = Y.at[start:, start:].add(jnp.where(m & m.T, Q, 0.0))
     return 0.5 * (Y + Y.T)
 
@@ -160,9 +161,11 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     q_A, p_A = c.q_nc[anchor], c.p_nc[anchor]
     q_A_fej, p_A_fej = c.q_nc_fej[anchor], c.p_nc_fej[anchor]
     lam = jax.vmap(lambda p: point_to_anchored(p, q_A, p_A))(points.p_f_n)
-    lam_fej = jax.vmap(lambda p: point_to_anchored(p, q_A_fej, p_A_fej))(points.p_f_n)
+    # the first estimate and the Jacobians at the point where ``gain`` was taken, so that the
+    # unobservable directions of the clones map onto the landmark's (none) exactly
+    lam_fej = jax.vmap(lambda p: point_to_anchored(p, q_A_fej, p_A_fej))(points.p_lin)
     lin_q, lin_p = (q_A_fej, p_A_fej) if fej else (q_A, p_A)
-    M_f, M_A = jax.vmap(lambda p: anchored_error_jacobians(p, lin_q, lin_p))(points.p_f_n)
+    M_f, M_A = jax.vmap(lambda p: anchored_error_jacobians(p, lin_q, lin_p))(points.p_lin)
     # dlam = M_f (gain dx_c + w) + M_A dx_A
     C = jnp.einsum("kij,kjc->kic", M_f, points.gain) + _clone_columns(anchor, M_A, N)
     Q = jnp.einsum("kij,kjl,kml->kim", M_f, points.cov, M_f)
@@ -172,11 +175,10 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     taken = jnp.sum(into, axis=0) > 0
     C_l = jnp.einsum("kl,kic->lic", into, C)
     Q_l = jnp.einsum("kl,kij->lij", into, Q)
-    n = state.P.shape[0]
-    G = jnp.zeros((L, LANDMARK_DIM, n)).at[:, :, clone_rows(N)].set(C_l).reshape(-1, n)
-    mask = jnp.repeat(taken, LANDMARK_DIM)
     Q_full = jax.scipy.linalg.block_diag(*Q_l) if L > 0 else jnp.zeros((0, 0))
-    P = replace_rows(state.P, G, mask, Q_full)
+    P = jax.lax.cond(jnp.any(taken), lambda P: replace_rows(
+        P, C_l.reshape(LANDMARK_DIM * L, -1), jnp.repeat(taken, LANDMARK_DIM), Q_full,
+        clone_rows(N)), lambda P: P, state.P)
     pick = lambda x, old: jnp.where(taken[:, None], jnp.einsum("kl,ki->li", into, x), old)  # noqa: E731
     landmarks = LandmarkMap(pick(lam, lm.lam), pick(lam_fej, lm.lam_fej),
                             jnp.where(taken, anchor, lm.anchor), lm.valid | taken)
@@ -211,13 +213,13 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
     q, p, x = (c.q_nc_fej, c.p_nc_fej, lm.lam_fej) if fej else (c.q_nc, c.p_nc, lm.lam)
     G_lam, G_old, G_new = jax.vmap(change_anchor_jacobians, (0, 0, 0, None, None))(
         x, q[a], p[a], q[new], p[new])
-    G = jnp.concatenate([jnp.zeros((L, LANDMARK_DIM, IMU_DIM)),
-                         _clone_columns(a, G_old, N) + _clone_columns(new, G_new, N),
-                         _landmark_columns(G_lam, L)], axis=2).reshape(-1, state.P.shape[0])
+    G = jnp.concatenate([_clone_columns(a, G_old, N) + _clone_columns(new, G_new, N),
+                         _landmark_columns(G_lam, L)], axis=2).reshape(LANDMARK_DIM * L, -1)
     move = lm.valid & (a == slot)
     keep = move & exists
-    P = replace_rows(state.P, G, jnp.repeat(keep, LANDMARK_DIM),
-                     jnp.zeros((LANDMARK_DIM * L, LANDMARK_DIM * L)))
+    P = jax.lax.cond(jnp.any(keep), lambda P: replace_rows(
+        P, G, jnp.repeat(keep, LANDMARK_DIM), jnp.zeros((LANDMARK_DIM * L,) * 2),
+        slice(IMU_DIM, None)), lambda P: P, state.P)
     landmarks = LandmarkMap(jnp.where(keep[:, None], lam, lm.lam),
                             jnp.where(keep[:, None], lam_fej, lm.lam_fej),
                             jnp.where(keep, new, a), lm.valid)
@@ -261,21 +263,33 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
     else:
         blocks = jax.vmap(lambda z, x, a: landmark_blocks(
             z, x, c.q_nc[a], c.p_nc[a], c.q_nc[slot], c.p_nc[slot]))(xy, lam, lm.anchor)
-    H_c = _clone_columns(jnp.full(L, slot), blocks.H_c, N) + _clone_columns(
-        lm.anchor, blocks.H_A, N)
-    H = jnp.concatenate([jnp.zeros((L, 2, IMU_DIM)), H_c,
-                         _landmark_columns(blocks.H_lam, L)], axis=2)  # (L, 2, n)
+    # each observation's Jacobian has three blocks: the observing clone, the anchor, the
+    # landmark; H P and H P H^T are gathered from those rows and columns of P
     P = state.P
-    HP = jnp.einsum("lkn,nm->lkm", H, P)
-    S_own = jnp.einsum("lkn,ljn->lkj", HP, H) + sigma2 * jnp.eye(2)
+    n = P.shape[0]
+    start = landmark_rows(N).start
+    six, three = jnp.arange(CLONE_DIM), jnp.arange(LANDMARK_DIM)
+    rows_c = IMU_DIM + CLONE_DIM * slot + six  # (6,)
+    rows_A = IMU_DIM + CLONE_DIM * lm.anchor[:, None] + six  # (L, 6)
+    rows_l = start + LANDMARK_DIM * jnp.arange(L)[:, None] + three  # (L, 3)
+    HP = (jnp.einsum("lkc,cn->lkn", blocks.H_c, P[rows_c])
+          + jnp.einsum("lkc,lcn->lkn", blocks.H_A, P[rows_A])
+          + jnp.einsum("lkc,lcn->lkn", blocks.H_lam, P[rows_l]))  # (L, 2, n)
+    S = (jnp.einsum("lkc,mjc->lkmj", HP[:, :, rows_c], blocks.H_c)
+         + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_A], blocks.H_A)
+         + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_l], blocks.H_lam))  # (L, 2, L, 2)
+    S_own = jnp.einsum("lklj->lkj", S) + sigma2 * jnp.eye(2)
     nis = jnp.einsum("lk,lkj,lj->l", blocks.r, jax.vmap(inv_spd)(S_own), blocks.r)
     used = active & (nis < chi2_quantile_95(2))
-    w = used.astype(P.dtype)
-    H = (H * w[:, None, None]).reshape(2 * L, -1)
-    r = (blocks.r * w[:, None]).reshape(2 * L)
-    HP = H @ P
-    S = HP @ H.T + sigma2 * jnp.eye(2 * L)
-    K = jnp.linalg.solve(S, HP).T  # P H^T S^-1 (S symmetric)
-    P_new = P - K @ HP
-    state = apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)
+
+    def fuse(state):
+        w = used.astype(P.dtype)
+        HP_w = (HP * w[:, None, None]).reshape(2 * L, n)
+        S_w = (S * w[:, None, None, None] * w[None, None, :, None]).reshape(2 * L, 2 * L)
+        r = (blocks.r * w[:, None]).reshape(2 * L)
+        K = jnp.linalg.solve(S_w + sigma2 * jnp.eye(2 * L), HP_w).T  # P H^T S^-1
+        P_new = P - K @ HP_w
+        return apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)
+
+    state = jax.lax.cond(jnp.any(used), fuse, lambda s: s, state)
     return state, used, jnp.where(used, nis, 0.0)

@@ -48,6 +48,7 @@ class PointInit(NamedTuple):
     (`msckf_jax.core.slam.initialize`)."""
 
     p_f_n: jnp.ndarray  # (K, 3) m, the triangulated point shifted by the update's correction
+    p_lin: jnp.ndarray  # (K, 3) m, the triangulated point itself: where ``gain`` is taken
     gain: jnp.ndarray  # (K, 3, 6N) d point error / d clone errors, ``F^-1 H_f^T H_x``
     cov: jnp.ndarray  # (K, 3, 3) m^2, the point error's own noise ``s^2 F^-1``
     usable: jnp.ndarray  # (K,) bool, triangulated and accepted by the gate
@@ -190,7 +191,7 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     # log det over the 2M - 3 observed dimensions: drop the unobserved slots' sigma2 eigenvalues
     logdet = logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
     gain = F_inv @ B
-    points = PointInit(p_f_n - gain @ dx[window], gain, sigma2 * F_inv, accepted)
+    points = PointInit(p_f_n - gain @ dx[window], p_f_n, gain, sigma2 * F_inv, accepted)
     return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof,
                                jnp.where(usable, logdet, 0.0)), points
 

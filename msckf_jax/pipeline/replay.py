@@ -163,21 +163,23 @@ def replay_program(config: Config, bucketed: bool = True):
 
 
 def bucketed_on_frame(filt: Filter, K: int):
-    """``on_frame`` on a plan padded to ``K`` rows that runs the update size `bucket_size`
-    picks (via `lax.switch`): the step-by-step filter's code path, at its cost. Under `vmap`
-    every branch runs."""
+    """``on_frame`` on a plan padded to ``K`` rows whose update stage runs the size
+    `bucket_size` picks (via `lax.switch`; the other stages once): the step-by-step filter's
+    code path, at its cost. Under `vmap` every branch runs."""
     sizes = bucket_sizes(K)
+    before, update, after = filt.stages
 
     def branch(size):
-        def on_frame(state, plan, noise):
-            plan = _map_update_fields(plan, lambda x: x[:size])
-            return filt.on_frame(state, plan, noise)
-        return on_frame
+        return lambda state, plan, noise: update(
+            state, _map_update_fields(plan, lambda x: x[:size]), noise)
 
     def on_frame(state, plan: FramePlan, noise):
+        state, still = before(state, plan, noise)
         n = jnp.sum(plan.update_valid)
         index = jnp.searchsorted(jnp.asarray(sizes), n)  # the smallest size >= n
-        return jax.lax.switch(index, [branch(size) for size in sizes], state, plan, noise)
+        state, report = jax.lax.switch(index, [branch(size) for size in sizes], state, plan,
+                                       noise)
+        return after(state, plan, noise, report._replace(still=still))
 
     return on_frame
 

@@ -30,6 +30,45 @@ from msckf_jax.pipeline.online import OnlineFrontend, RunResult, run_frames, war
 from msckf_jax.pipeline.planning import frames_by_index
 
 
+class LogProgress:
+    """Progress for a stream that is not a terminal (a log file, CI): one plain line every
+    ``every_s`` seconds at most, and one at the end; the `tqdm` calls `execute` makes."""
+
+    def __init__(self, total: int, stream, every_s: float = 5.0):
+        self.total, self.stream, self.every_s = total, stream, every_s
+        self.n, self.postfix = 0, {}
+        self.started = self.printed = time.perf_counter()
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        if time.perf_counter() - self.printed >= self.every_s:
+            self._line()
+
+    def set_postfix(self, **values) -> None:
+        self.postfix = values
+
+    def _line(self) -> None:
+        self.printed = time.perf_counter()
+        extra = "".join(f", {k} {v}" for k, v in self.postfix.items())
+        print(f"msckf-jax: frame {self.n}/{self.total}, "
+              f"{self.printed - self.started:.0f} s{extra}", file=self.stream, flush=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._line()
+
+
+def progress_bar(total: int, enabled: bool, stream=None):
+    """A `tqdm` bar on a terminal, `LogProgress` lines elsewhere, nothing when not
+    ``enabled``; ``stream`` defaults to stderr."""
+    stream = stream or sys.stderr
+    if enabled and not stream.isatty():
+        return LogProgress(total, stream)
+    return tqdm(total=total, unit="frame", disable=not enabled, file=stream)
+
+
 class Run(NamedTuple):
     """The outcome of a run."""
 
@@ -57,7 +96,7 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
     n_frames = int(np.sum(frame_t >= float(nav0.t) - 1e-9))
     writer = TumWriter(out / "trajectory.txt")
     started = time.perf_counter()
-    with tqdm(total=n_frames, unit="frame", disable=not show_progress, file=sys.stderr) as bar:
+    with progress_bar(n_frames, show_progress) as bar:
         def progress(t, nav):
             writer.append(t, nav.p_n, nav.q_nb)
             bar.update()

@@ -1,7 +1,10 @@
 """``msckf-jax run`` on real EuRoC images (ASL folder and ROS1 bag) and on bad input."""
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -180,3 +183,22 @@ def test_divergence_detection(config):
     assert not big.kind.restart_from_previous_frame
     gated = divergence(nav, P, fcfg.divergence_gated_frames, fcfg)
     assert gated.kind is Divergence.ALL_GATED and "rejected every feature" in gated.message
+
+
+def test_second_run_compiles_nothing(asl, tmp_path):
+    """With the persistent compilation cache (the default), a second ``msckf-jax run`` of the
+    same input, in a new process, adds no compiled program to the cache and gives the same
+    trajectory."""
+    cache = tmp_path / "cache"
+    env = {**os.environ, "MSCKF_JAX_CACHE_DIR": str(cache)}
+
+    def run(out):
+        subprocess.run([sys.executable, "-m", "msckf_jax", "run", str(asl), "--out", str(out)],
+                       check=True, env=env, capture_output=True)
+        return sorted(p.name for p in cache.rglob("*") if p.is_file())
+
+    first = run(tmp_path / "a")
+    assert len(first) >= 3  # propagate, on_frame, the start's helpers
+    assert run(tmp_path / "b") == first
+    assert (tmp_path / "a" / "trajectory.txt").read_text() == (
+        tmp_path / "b" / "trajectory.txt").read_text()

@@ -215,7 +215,8 @@ def test_delayed_initialization_equals_joint_kalman_update(config):
     oc = out.clones
     p_post = slam.anchored_to_point(out.landmarks.lam[1], oc.q_nc[N - 1], oc.p_nc[N - 1])
     assert np.abs(np.asarray(p_post) - (np.asarray(tri.p_f_n) - dx[n0:])).max() < 1e-6
-    M_f, M_A = slam.anchored_error_jacobians(p_post, oc.q_nc[N - 1], oc.p_nc[N - 1])
+    # mapped at the point the update linearized about (the triangulated one)
+    M_f, M_A = slam.anchored_error_jacobians(tri.p_f_n, oc.q_nc[N - 1], oc.p_nc[N - 1])
     T = np.eye(n0 + 3)
     T[n0:, n0:] = M_f
     T[n0:, clone_index(N - 1):clone_index(N - 1) + CLONE_DIM] = M_A
@@ -288,3 +289,55 @@ def test_landmark_jacobians_annihilate_the_unobservable_directions():
     other = slam.landmark_blocks(jnp.zeros(2), jnp.asarray(LAMBDAS[1]), q_A, p_A + 0.1, q_c, p_c)
     assert np.abs(b.H_c @ np.concatenate([-e_z, np.cross(e_z, p_c)])
                   + other.H_A @ np.concatenate([-e_z, np.cross(e_z, p_A)])).max() > 1e-6
+
+
+def _yaw_direction(state):
+    """The error-state direction of a small rotation of everything about gravity (IMU, clones;
+    estimate minus truth: ``phi = -e_z``, ``dp = e_z x p``, ``dv = e_z x v``)."""
+    e_z = np.array([0.0, 0.0, 1.0])
+    N = np.zeros(state.P.shape[0])
+    N[0:3], N[3:6] = -e_z, np.cross(e_z, state.nav.v_n)
+    N[6:9] = np.cross(e_z, state.nav.p_n)
+    for i, p in enumerate(np.asarray(state.clones.p_nc_fej)):
+        N[clone_index(i):clone_index(i) + 3] = -e_z
+        N[clone_index(i) + 3:clone_index(i) + 6] = np.cross(e_z, p)
+    return N
+
+
+@pytest.mark.parametrize("fej", [True, False])
+def test_initialization_keeps_yaw_unobservable(config, fej):
+    """With first-estimate Jacobians a new landmark takes no yaw information: a prior with any
+    variance along the yaw direction gives the landmark the same covariance (its anchored
+    inverse depth does not move under a rotation about gravity). Without them it does not
+    hold (the check can fail)."""
+    rng = np.random.default_rng(11)
+    N, L = 6, 1
+    fcfg = dataclasses.replace(config.filter, fej=fej)
+    base = window_state(config, rng, N, L)
+    c = base.clones
+    # the estimates moved away from the first estimates, as after a few updates
+    c = c._replace(p_nc=c.p_nc + rng.normal(size=(N, 3)) * 0.01)
+    base = base._replace(clones=c)
+    p_true = jnp.asarray([0.4, -0.3, 4.0])
+    p_c = np.einsum("iba,ib->ia", np.asarray(quat_to_rot(c.q_nc)), p_true - c.p_nc)
+    xy = jnp.asarray(p_c[:, :2] / p_c[:, 2:] + rng.normal(size=(N, 2)) / FOCAL)
+    tab = base.tracks
+    base = base._replace(tracks=tab._replace(xy=tab.xy.at[0].set(xy),
+                                             obs=tab.obs.at[0].set(jnp.ones(N, bool))))
+    yaw = _yaw_direction(base)
+    n0 = IMU_DIM + CLONE_DIM * N
+
+    def landmark_covariance(sigma_yaw):
+        P = 1e-5 * np.eye(n0 + 3)
+        P[:n0, :n0] += sigma_yaw**2 * np.outer(yaw[:n0], yaw[:n0])
+        P[n0:, :] = P[:, n0:] = 0.0
+        state = base._replace(P=jnp.asarray(P))
+        rows, valid = jnp.array([0], jnp.int32), jnp.array([True])
+        state, rep, points = msckf_update(state, rows, valid, config.noise, fcfg, FOCAL)
+        assert bool(rep.accepted[0])
+        out = slam.initialize(state, points, valid, jnp.array([0], jnp.int32), fej)
+        return np.asarray(out.P[n0:, n0:])
+
+    small, large = landmark_covariance(1e-3), landmark_covariance(1.0)
+    change = np.abs(large - small).max() / np.abs(small).max()
+    assert (change < 1e-6) if fej else (change > 1e-3)

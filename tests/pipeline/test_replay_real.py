@@ -1,12 +1,12 @@
 """The backend on the real EuRoC V1_01 tracks (30 s, 601 frames), from the ground-truth start."""
 
-import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from msckf_jax import cli
+from msckf_jax.config import with_filter
 from msckf_jax.core.filter import make_filter
 from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS
 from msckf_jax.datasets.groundtruth import poses
@@ -29,8 +29,8 @@ def v101_run(v101_tracks, v101_groundtruth, config):
 def test_ate_on_real_tracks(v101_run, v101_tracks, v101_groundtruth, config):
     """With landmarks (the default, 25) below GTSAM's EqVIO on the same tracks (0.027 m);
     MSCKF features alone below OpenVINS's MSCKF (FEJ, ZUPT) on them (0.050 m)."""
-    msckf_only = run_tracks(v101_tracks, dataclasses.replace(config, filter=dataclasses.replace(
-        config.filter, max_slam_features=0)), v101_run_start(v101_tracks, v101_groundtruth))
+    msckf_only = run_tracks(v101_tracks, with_filter(config, max_slam_features=0),
+                            v101_run_start(v101_tracks, v101_groundtruth))
     ate, ate_msckf = (ate_rmse(poses(r.t, r.p_n, r.q_nb), v101_groundtruth)
                       for r in (v101_run, msckf_only))
     r = v101_run.reports

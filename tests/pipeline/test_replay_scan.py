@@ -1,10 +1,10 @@
 """The compiled scan replay against the step-by-step filter on the real V1_01 tracks."""
 
-import dataclasses
 
 import numpy as np
 import pytest
 
+from msckf_jax.config import with_filter
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_tracks
 from msckf_jax.pipeline.replay import pad_sequence, prepare, replay, replay_program, slice_tracks
@@ -45,8 +45,7 @@ def assert_replay_equals_step_by_step(tracks, nav0, padded, config):
 def test_replay_equals_step_by_step(v101_tracks, v101_groundtruth, config, landmarks):
     """The first 6 s (still start with ZUPT, then take-off): same numbers as run_tracks, with
     and without landmarks."""
-    config = dataclasses.replace(config, filter=dataclasses.replace(
-        config.filter, max_slam_features=landmarks))
+    config = with_filter(config, max_slam_features=landmarks)
     ref = assert_replay_equals_step_by_step(
         *real_slice(v101_tracks, v101_groundtruth, config, 0.0), config)
     assert ref.reports.still.any() and ref.reports.used.sum() > 0

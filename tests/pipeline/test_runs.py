@@ -1,0 +1,28 @@
+"""Run bookkeeping: progress reporting that does not flood a log."""
+
+import io
+
+from msckf_jax.pipeline.runs import LogProgress, progress_bar
+
+
+def test_progress_on_a_log_is_one_line_every_few_seconds():
+    """Not a terminal: 600 quick frames give one line (at the end), not one per frame; with no
+    minimum interval every update prints."""
+    log = io.StringIO()
+    with progress_bar(600, True, log) as bar:
+        assert isinstance(bar, LogProgress)
+        for _ in range(600):
+            bar.update()
+        bar.set_postfix(realtime="9.0x")
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith("msckf-jax: frame 600/600, ") and "realtime 9.0x" in lines[0]
+    log = io.StringIO()
+    with LogProgress(3, log, every_s=0.0) as bar:
+        for _ in range(3):
+            bar.update()
+    assert len(log.getvalue().splitlines()) == 4
+    quiet = io.StringIO()
+    with progress_bar(10, False, quiet) as bar:
+        bar.update()
+    assert quiet.getvalue() == ""
