@@ -73,7 +73,7 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
         zero_i, zero_f = jnp.zeros((), int), jnp.zeros(())  # the dtypes of the sums below
         if plan.update_rows.shape[0] == 0:
             return state, FrameReport(zero_i, zero_i, zero_i, zero_f, zero_i, zero_f, zero_i,
-                                      jnp.bool_(False), zero_f, zero_i, zero_f, zero_i)
+                                      jnp.bool_(False), zero_f, zero_i, zero_f, zero_f, zero_i)
         state, rep, points = msckf_update(state, plan.update_rows, plan.update_valid, noise,
                                           fcfg, focal)
         if L > 0:
@@ -90,7 +90,7 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
             dof_all=jnp.sum(jnp.where(triangulated, rep.dof, 0)),
             still=jnp.bool_(False),
             logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
-            slam_used=zero_i, slam_nis=zero_f, landmarks=zero_i,
+            slam_used=zero_i, slam_nis=zero_f, slam_logdet=zero_f, landmarks=zero_i,
         )
 
     def after(state: FilterState, plan: FramePlan, noise, report: FrameReport):
@@ -102,9 +102,9 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
         state = record_observations(state, plan.slot, plan.xy, plan.seen)
         if L > 0:
             sigma2 = (noise.pixel_noise / focal) ** 2
-            state, used, nis = slam.update(state, plan.slot, plan.landmark_xy,
-                                           plan.landmark_seen, sigma2, fcfg.fej)
-            report = report._replace(slam_used=jnp.sum(used), slam_nis=jnp.sum(nis),
+            state, used, nis, logdet = slam.update(state, plan.slot, plan.landmark_xy,
+                                                   plan.landmark_seen, sigma2, fcfg.fej)
+            report = report._replace(slam_used=jnp.sum(used), slam_nis=nis, slam_logdet=logdet,
                                      landmarks=jnp.sum(state.landmarks.valid))
         return state, report
 

@@ -160,16 +160,18 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     anchor, _ = _newest_clone(c, -1)
     q_A, p_A = c.q_nc[anchor], c.p_nc[anchor]
     q_A_fej, p_A_fej = c.q_nc_fej[anchor], c.p_nc_fej[anchor]
-    lam = jax.vmap(lambda p: point_to_anchored(p, q_A, p_A))(points.p_f_n)
+    use = promote & points.usable & ~lm.valid[promote_slot]
+    ahead = p_A + quat_to_rot(q_A)[:, 2]  # a finite stand-in for the rows not used
+    p_f, p_lin = (jnp.where(use[:, None], x, ahead) for x in (points.p_f_n, points.p_lin))
+    lam = jax.vmap(lambda p: point_to_anchored(p, q_A, p_A))(p_f)
     # the first estimate and the Jacobians at the point where ``gain`` was taken, so that the
     # unobservable directions of the clones map onto the landmark's (none) exactly
-    lam_fej = jax.vmap(lambda p: point_to_anchored(p, q_A_fej, p_A_fej))(points.p_lin)
+    lam_fej = jax.vmap(lambda p: point_to_anchored(p, q_A_fej, p_A_fej))(p_lin)
     lin_q, lin_p = (q_A_fej, p_A_fej) if fej else (q_A, p_A)
-    M_f, M_A = jax.vmap(lambda p: anchored_error_jacobians(p, lin_q, lin_p))(points.p_lin)
+    M_f, M_A = jax.vmap(lambda p: anchored_error_jacobians(p, lin_q, lin_p))(p_lin)
     # dlam = M_f (gain dx_c + w) + M_A dx_A
     C = jnp.einsum("kij,kjc->kic", M_f, points.gain) + _clone_columns(anchor, M_A, N)
     Q = jnp.einsum("kij,kjl,kml->kim", M_f, points.cov, M_f)
-    use = promote & points.usable & ~lm.valid[promote_slot]
     # gather each promoted row into its slot (a slot takes at most one row per frame)
     into = jax.nn.one_hot(jnp.where(use, promote_slot, L), L, dtype=C.dtype)  # (K, L)
     taken = jnp.sum(into, axis=0) > 0
@@ -179,7 +181,10 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     P = jax.lax.cond(jnp.any(taken), lambda P: replace_rows(
         P, C_l.reshape(LANDMARK_DIM * L, -1), jnp.repeat(taken, LANDMARK_DIM), Q_full,
         clone_rows(N)), lambda P: P, state.P)
-    pick = lambda x, old: jnp.where(taken[:, None], jnp.einsum("kl,ki->li", into, x), old)  # noqa: E731
+
+    def pick(x, old):
+        return jnp.where(taken[:, None], jnp.einsum("kl,ki->li", into, x), old)
+
     landmarks = LandmarkMap(pick(lam, lm.lam), pick(lam_fej, lm.lam_fej),
                             jnp.where(taken, anchor, lm.anchor), lm.valid | taken)
     return state._replace(P=P, landmarks=landmarks)
@@ -205,7 +210,7 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
     c, lm = state.clones, state.landmarks
     N, L = c.valid.shape[0], lm.valid.shape[0]
     new, exists = _newest_clone(c, slot)
-    a = lm.anchor
+    a = jnp.where(lm.valid, lm.anchor, new)  # empty slots: an identity change, finite
     lam = jax.vmap(change_anchor, (0, 0, 0, None, None))(lm.lam, c.q_nc[a], c.p_nc[a],
                                                           c.q_nc[new], c.p_nc[new])
     lam_fej = jax.vmap(change_anchor, (0, 0, 0, None, None))(
@@ -222,7 +227,7 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
         slice(IMU_DIM, None)), lambda P: P, state.P)
     landmarks = LandmarkMap(jnp.where(keep[:, None], lam, lm.lam),
                             jnp.where(keep[:, None], lam_fej, lm.lam_fej),
-                            jnp.where(keep, new, a), lm.valid)
+                            jnp.where(keep, new, lm.anchor), lm.valid)
     return drop(state._replace(P=P, landmarks=landmarks), move & ~exists)
 
 
@@ -247,13 +252,15 @@ def drop(state: FilterState, mask) -> FilterState:
 def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
     """EKF update with this frame's observations ``xy`` (L, 2) (normalized image units) of the
     landmarks where ``seen`` (L,), by the clone in window ``slot``; each observation gated at
-    the 95 % chi-square (2 dof) quantile alone. Returns (state, used (L,) bool, nis (L,))."""
+    the 95 % chi-square (2 dof) quantile alone. Returns (state, used (L,) bool, and the NIS
+    and log det S of the fused observations together)."""
     c, lm = state.clones, state.landmarks
     N, L = c.valid.shape[0], lm.valid.shape[0]
     active = lm.valid & seen
-    # empty slots get a finite stand-in (unit inverse depth ahead of the anchor)
+    # empty slots get a finite stand-in: 1 m ahead of the observing camera, anchored in it
     lam = jnp.where(lm.valid[:, None], lm.lam, jnp.array([0.0, 0.0, 1.0]))
     lam_fej = jnp.where(lm.valid[:, None], lm.lam_fej, jnp.array([0.0, 0.0, 1.0]))
+    lm = lm._replace(anchor=jnp.where(lm.valid, lm.anchor, slot))
     if fej:
         blocks = jax.vmap(lambda z, x, a: landmark_blocks(
             z, x, c.q_nc_fej[a], c.p_nc_fej[a], c.q_nc_fej[slot], c.p_nc_fej[slot]))(
@@ -287,9 +294,19 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
         HP_w = (HP * w[:, None, None]).reshape(2 * L, n)
         S_w = (S * w[:, None, None, None] * w[None, None, :, None]).reshape(2 * L, 2 * L)
         r = (blocks.r * w[:, None]).reshape(2 * L)
-        K = jnp.linalg.solve(S_w + sigma2 * jnp.eye(2 * L), HP_w).T  # P H^T S^-1
-        P_new = P - K @ HP_w
-        return apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)
+        # S = C C^T; with W = C^-1 H P and u = C^-1 r: K H P = W^T W, K r = W^T u
+        C = jnp.linalg.cholesky(S_w + sigma2 * jnp.eye(2 * L))
+        Wu = jax.scipy.linalg.solve_triangular(C, jnp.concatenate([HP_w, r[:, None]], axis=1),
+                                               lower=True)
+        W, u = Wu[:, :n], Wu[:, n]
+        P_new = P - W.T @ W
+        # the rows not fused have S = sigma2 I: drop their sigma2 from log det S
+        logdet = (2.0 * jnp.sum(jnp.log(jnp.diagonal(C)))
+                  - 2.0 * jnp.sum(1.0 - w) * jnp.log(sigma2))
+        state = apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), W.T @ u)
+        return state, u @ u, logdet
 
-    state = jax.lax.cond(jnp.any(used), fuse, lambda s: s, state)
-    return state, used, jnp.where(used, nis, 0.0)
+    zero = jnp.zeros((), P.dtype)
+    state, nis_joint, logdet = jax.lax.cond(jnp.any(used), fuse, lambda s: (s, zero, zero),
+                                            state)
+    return state, used, nis_joint, logdet

@@ -117,7 +117,8 @@ class FrameReport(NamedTuple):
     still: jnp.ndarray  # () bool, a zero-velocity update was applied
     logdet: jnp.ndarray  # () summed log det S0 of the fused features (normalized image units)
     slam_used: jnp.ndarray  # () landmark observations fused (2 dof each)
-    slam_nis: jnp.ndarray  # () their summed NIS
+    slam_nis: jnp.ndarray  # () their NIS (jointly, as fused)
+    slam_logdet: jnp.ndarray  # () log det of their innovation covariance (normalized units)
     landmarks: jnp.ndarray  # () landmarks in the state after the frame
 
 

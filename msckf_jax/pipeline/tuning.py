@@ -7,8 +7,9 @@ booleans, hence constants to the gradient):
 * supervised, `trajectory_loss`: mean squared position error (m^2) against ground truth at the
   frame times, from a ground-truth start (no alignment), plus optionally a weighted squared
   orientation error (rad^2, ``4 (1 - <q, q_gt>^2)``, the squared angle to second order);
-* self-supervised, `nll_loss`: negative log-likelihood of the fused projected innovations,
-  ``0.5 (NIS + log det S0 + dof log 2 pi)`` summed over features, per frame (nats).
+* self-supervised, `nll_loss`: negative log-likelihood of the fused innovations,
+  ``0.5 (NIS + log det S + dof log 2 pi)`` summed over the MSCKF features (their projected
+  innovations) and the landmark observations, per frame (nats).
 
 `tune` runs Adam on the log-parameters (positive by construction) with a cosine schedule.
 `tune_tracks` tunes on a feature-track file. The helpers at the end (`prepared`, `replay_ate`,
@@ -78,9 +79,11 @@ def trajectory_loss(result: ReplayResult, ref: Reference, orientation_weight=0.0
 
 
 def nll_loss(result: ReplayResult):
-    """Negative log-likelihood of the fused innovations per frame (nats)."""
+    """Negative log-likelihood of the fused innovations (MSCKF features and landmark
+    observations) per frame (nats)."""
     r = result.reports
-    return 0.5 * jnp.mean(r.nis + r.logdet + r.dof * LOG_2PI)
+    return 0.5 * jnp.mean(r.nis + r.logdet + r.dof * LOG_2PI
+                          + r.slam_nis + r.slam_logdet + 2 * r.slam_used * LOG_2PI)
 
 
 def to_log(noise: NoiseParams) -> NoiseParams:

@@ -238,8 +238,8 @@ def test_landmark_update_equals_kalman_and_gates_an_outlier(config):
     z = p_c[:2] / p_c[2] + 0.5 / FOCAL
     sigma2 = (1.0 / FOCAL) ** 2
     xy, seen = jnp.zeros((L, 2)).at[0].set(z), jnp.array([True, True])  # slot 1 is empty
-    out, used, nis = slam.update(state, slot, xy, seen, sigma2, fej=False)
-    assert np.array_equal(np.asarray(used), [True, False]) and float(nis[0]) > 0
+    out, used, nis, logdet = slam.update(state, slot, xy, seen, sigma2, fej=False)
+    assert np.array_equal(np.asarray(used), [True, False]) and float(nis) > 0
     b = slam.landmark_blocks(z, lam, c.q_nc[1], c.p_nc[1], c.q_nc[slot], c.p_nc[slot])
     n = state.P.shape[0]
     H = np.zeros((2, n))
@@ -252,13 +252,14 @@ def test_landmark_update_equals_kalman_and_gates_an_outlier(config):
     P_ref = P - K @ S @ K.T
     assert np.abs(np.asarray(out.P) - P_ref).max() < 1e-10 * np.abs(P_ref).max()
     r = np.asarray(b.r)
-    assert abs(float(nis[0]) - r @ np.linalg.solve(S, r)) < 1e-9
+    assert abs(float(nis) - r @ np.linalg.solve(S, r)) < 1e-9
+    assert abs(float(logdet) - np.linalg.slogdet(S)[1]) < 1e-9
     lam_ref = np.asarray(lam) - (K @ r)[n - 3 * L:n - 3 * L + 3]
     assert np.abs(np.asarray(out.landmarks.lam[0]) - lam_ref).max() < 1e-12
     # 50 px off: gated, nothing changes
     far = xy.at[0].add(50.0 / FOCAL)
-    out, used, _ = slam.update(state, slot, far, seen, sigma2, fej=False)
-    assert not np.any(np.asarray(used))
+    out, used, nis, _ = slam.update(state, slot, far, seen, sigma2, fej=False)
+    assert not np.any(np.asarray(used)) and float(nis) == 0.0
     assert np.abs(np.asarray(out.P) - P).max() < 1e-18 and np.array_equal(out.landmarks.lam,
                                                                           state.landmarks.lam)
 
