@@ -9,7 +9,14 @@ import jax.numpy as jnp
 from msckf_jax.config import Config
 from msckf_jax.core import ins, slam
 from msckf_jax.core.augment import augment
-from msckf_jax.core.state import FilterState, FramePlan, FrameReport, NavState, initial_state
+from msckf_jax.core.state import (
+    FilterState,
+    FramePlan,
+    FrameReport,
+    NavState,
+    empty_report,
+    initial_state,
+)
 from msckf_jax.core.triangulate import OK
 from msckf_jax.core.update import msckf_update, try_zero_velocity
 from msckf_jax.core.window import clear_rows, marginalize, record_observations
@@ -70,17 +77,15 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
             lambda s: (s, jnp.bool_(False)), state)
 
     def update(state: FilterState, plan: FramePlan, noise):
-        zero_i, zero_f = jnp.zeros((), int), jnp.zeros(())  # the dtypes of the sums below
         if plan.update_rows.shape[0] == 0:
-            return state, FrameReport(zero_i, zero_i, zero_i, zero_f, zero_i, zero_f, zero_i,
-                                      jnp.bool_(False), zero_f, zero_i, zero_f, zero_f, zero_i)
+            return state, empty_report()
         state, rep, points = msckf_update(state, plan.update_rows, plan.update_valid, noise,
                                           fcfg, focal)
         if L > 0:
             state = slam.initialize(state, points, plan.promote, plan.promote_slot, fcfg.fej)
         tried = plan.update_valid
         triangulated = tried & (rep.status == OK)
-        return state, FrameReport(
+        return state, empty_report()._replace(
             used=jnp.sum(rep.accepted),
             gated=jnp.sum(triangulated & ~rep.accepted),
             failed=jnp.sum(tried & (rep.status != OK)),
@@ -88,9 +93,7 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
             dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
             nis_all=jnp.sum(jnp.where(triangulated, rep.nis, 0.0)),
             dof_all=jnp.sum(jnp.where(triangulated, rep.dof, 0)),
-            still=jnp.bool_(False),
             logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
-            slam_used=zero_i, slam_nis=zero_f, slam_logdet=zero_f, landmarks=zero_i,
         )
 
     def after(state: FilterState, plan: FramePlan, noise, report: FrameReport):

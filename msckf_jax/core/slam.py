@@ -177,7 +177,7 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     taken = jnp.sum(into, axis=0) > 0
     C_l = jnp.einsum("kl,kic->lic", into, C)
     Q_l = jnp.einsum("kl,kij->lij", into, Q)
-    Q_full = jax.scipy.linalg.block_diag(*Q_l) if L > 0 else jnp.zeros((0, 0))
+    Q_full = jnp.einsum("lij,lm->limj", Q_l, jnp.eye(L)).reshape(LANDMARK_DIM * L, -1)
     P = jax.lax.cond(jnp.any(taken), lambda P: replace_rows(
         P, C_l.reshape(LANDMARK_DIM * L, -1), jnp.repeat(taken, LANDMARK_DIM), Q_full,
         clone_rows(N)), lambda P: P, state.P)

@@ -122,6 +122,14 @@ class FrameReport(NamedTuple):
     landmarks: jnp.ndarray  # () landmarks in the state after the frame
 
 
+def empty_report() -> FrameReport:
+    """A `FrameReport` of a frame that fused nothing (the dtypes of the filled-in sums)."""
+    counts = {"used", "gated", "failed", "dof", "dof_all", "slam_used", "landmarks"}
+    return FrameReport(**{name: jnp.bool_(False) if name == "still" else
+                          jnp.zeros((), int if name in counts else float)
+                          for name in FrameReport._fields})
+
+
 def clone_index(slot):
     """First covariance row of clone ``slot``."""
     return IMU_DIM + CLONE_DIM * slot
