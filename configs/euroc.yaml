@@ -23,6 +23,20 @@ static_init:
   duration_s: 2.0          # s of still data averaged
   max_gyro_std: 0.02       # rad/s, std of 0.1 s means
   max_accel_std: 0.2       # m/s^2, std of 0.1 s means
+calibration:               # camera-IMU; t_imu = t_cam + time_offset_s
+  extrinsics: false          # estimate camera.T_body_cam online
+  time_offset: false         # estimate time_offset_s online
+  time_offset_s: 0.0         # s (Kalibr: timeshift_cam_imu)
+  sigma_rotation_deg: 1.0    # deg, prior std per axis when estimated
+  sigma_translation_m: 0.02  # m, prior std per axis when estimated
+  sigma_time_offset_s: 0.01  # s, prior std when estimated
+calibration:               # camera-IMU; t_imu = t_cam + time_offset_s
+  extrinsics: false          # estimate camera.T_body_cam online
+  time_offset: false         # estimate time_offset_s online
+  time_offset_s: 0.0         # s (Kalibr: timeshift_cam_imu)
+  sigma_rotation_deg: 1.0    # deg, prior std per axis when estimated
+  sigma_translation_m: 0.02  # m, prior std per axis when estimated
+  sigma_time_offset_s: 0.01  # s, prior std when estimated
 filter:
   max_clones: 20
   max_features: 200

@@ -103,6 +103,41 @@ class StaticInitConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CalibrationConfig:
+    """Camera-IMU calibration: the clock offset and which parts the filter estimates online.
+
+    ``time_offset_s`` is the convention ``t_imu = t_cam + time_offset_s``: an image stamped
+    ``t_cam`` was taken at IMU time ``t_cam + time_offset_s``. Online, the extrinsic (rotation
+    and translation of ``camera.T_body_cam``) and the offset are error states with the prior
+    sigmas below; switched off they keep their configured values.
+    """
+
+    extrinsics: bool  # estimate camera.T_body_cam online
+    time_offset: bool  # estimate time_offset_s online
+    time_offset_s: float  # s, t_imu = t_cam + time_offset_s (prior value when estimated)
+    sigma_rotation_deg: float  # deg, prior std of each axis of the extrinsic rotation
+    sigma_translation_m: float  # m, prior std of each axis of the extrinsic translation
+    sigma_time_offset_s: float  # s, prior std of the time offset
+
+    def __post_init__(self):
+        for name in ("sigma_rotation_deg", "sigma_translation_m", "sigma_time_offset_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"calibration.{name} must be a positive finite number, "
+                                 f"got {value}")
+        if not math.isfinite(self.time_offset_s):
+            raise ValueError("calibration.time_offset_s must be finite")
+
+    def prior_sigma(self) -> np.ndarray:
+        """(7,) prior std of the calibration error state ``[theta_bc (rad), dp_bc (m), dtd
+        (s)]``; 0 where a part is not estimated."""
+        rot = math.radians(self.sigma_rotation_deg) if self.extrinsics else 0.0
+        pos = self.sigma_translation_m if self.extrinsics else 0.0
+        td = self.sigma_time_offset_s if self.time_offset else 0.0
+        return np.array([rot] * 3 + [pos] * 3 + [td])
+
+
+@dataclasses.dataclass(frozen=True)
 class FilterConfig:
     """Static capacities (array shapes under jit) and switches."""
 
@@ -132,6 +167,7 @@ class Config:
     imu: ImuConfig
     topics: TopicsConfig
     static_init: StaticInitConfig
+    calibration: CalibrationConfig
     filter: FilterConfig
     noise: NoiseParams
 
@@ -148,6 +184,12 @@ class Config:
 def with_filter(config: Config, **changes) -> Config:
     """``config`` with the ``filter:`` settings ``changes`` (e.g. ``max_slam_features=0``)."""
     return dataclasses.replace(config, filter=dataclasses.replace(config.filter, **changes))
+
+
+def with_calibration(config: Config, **changes) -> Config:
+    """``config`` with the ``calibration:`` settings ``changes``."""
+    return dataclasses.replace(config, calibration=dataclasses.replace(config.calibration,
+                                                                       **changes))
 
 
 def _read_yaml(path: Path) -> dict:
@@ -285,8 +327,9 @@ def load_kalibr(imucam_path, imu_path=None, base: Config | None = None) -> Confi
     """`Config` with camera (and IMU noise) from Kalibr chain files, the rest from ``base``.
 
     ``imucam_path``: a Kalibr camchain-imucam yaml; its ``cam0`` is used (``T_imu_cam`` is
-    camera -> IMU). ``imu_path``: a Kalibr imu yaml whose ``imu0`` gives the white-noise
-    densities and random walks (taken as the Markov driving noises) and the rate.
+    camera -> IMU; ``timeshift_cam_imu``, where present, becomes
+    ``calibration.time_offset_s``). ``imu_path``: a Kalibr imu yaml whose ``imu0`` gives the
+    white-noise densities and random walks (taken as the Markov driving noises) and the rate.
     """
     base = base if base is not None else load_config(default_config_path())
     imucam_path = Path(imucam_path)
@@ -307,6 +350,8 @@ def load_kalibr(imucam_path, imu_path=None, base: Config | None = None) -> Confi
     }
     data = config_to_dict(base)
     data["camera"] = fields
+    if "timeshift_cam_imu" in cam:  # Kalibr's t_imu = t_cam + shift, our convention
+        data["calibration"]["time_offset_s"] = cam["timeshift_cam_imu"]
     if imu_path is not None:
         imu_path = Path(imu_path)
         imu = _read_yaml(imu_path).get("imu0")

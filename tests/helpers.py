@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, so3_exp
-from msckf_jax.core.state import CLONE_DIM, IMU_DIM, LANDMARK_DIM, initial_state, nav_state
+from msckf_jax.core.state import CLONE_DIM, CORE_DIM, LANDMARK_DIM, initial_state, nav_state
 from msckf_jax.datasets.groundtruth import GroundTruth
 
 N_POSES = 601  # 30 s at 20 Hz, as a run of the shipped tracks
@@ -69,7 +69,7 @@ def window_state(config, rng, N, L=0):
     state = initial_state(random_nav(rng), config.noise, N, 4, L)
     q_nc = jnp.stack([quat_from_rotvec(jnp.asarray(rng.normal(size=3) * 0.1)) for _ in range(N)])
     p_nc = jnp.asarray(np.linspace(0, 1.0, N)[:, None] * [1.0, 0.2, 0.1])
-    n = IMU_DIM + CLONE_DIM * N
+    n = CORE_DIM + CLONE_DIM * N
     B = rng.normal(size=(n, n))
     P = np.zeros((n + LANDMARK_DIM * L,) * 2)
     P[:n, :n] = 1e-4 * B @ B.T / n + 1e-6 * np.eye(n)

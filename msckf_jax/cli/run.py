@@ -47,7 +47,8 @@ def _report(run: Run, out) -> int:
     if ate is not None:
         line = f"ATE RMSE (SE(3)-aligned): {ate:.4f} m; " + line
     print(line)
-    print(f"wrote {Path(out) / 'trajectory.txt'}, {Path(out) / 'metrics.json'} and "
+    names = ("trajectory.txt", "metrics.json", "calibration.yaml")
+    print(f"wrote {', '.join(str(Path(out) / n) for n in names)} and "
           f"{Path(out) / 'trajectory.png'}")
     return 0
 

@@ -1,10 +1,38 @@
-"""Camera-clone augmentation, eq (15)-(18)."""
+"""Camera-clone augmentation, eq (15)-(18), with the camera-IMU calibration in the state.
+
+A clone is the camera pose at the image's IMU time ``t_cam + time_offset_s``. The filter has
+propagated to ``t_cam + time_offset_s0`` (the configured offset, which fixes the host's IMU
+chunks); the clone is extrapolated over ``delta = time_offset_s - time_offset_s0`` with the
+last measured body rate and the velocity, so that the offset estimate enters the clone, and
+through it every measurement, with the Jacobian of `clone_jacobian`.
+"""
 
 import jax.numpy as jnp
 from jax import lax
 
-from msckf_jax.core.geometry import quat_mul, quat_to_rot, rot_to_quat, skew
-from msckf_jax.core.state import CLONE_DIM, IMU_DIM, FilterState, clone_index
+from msckf_jax.core.geometry import (
+    quat_from_rotvec,
+    quat_mul,
+    quat_to_rot,
+    rot_to_quat,
+    skew,
+    so3_left_jacobian,
+)
+from msckf_jax.core.state import (
+    ATT,
+    BG,
+    CLONE_DIM,
+    CORE_DIM,
+    EXT_POS,
+    EXT_ROT,
+    POS,
+    TIME_OFFSET,
+    VEL,
+    Calibration,
+    FilterState,
+    NavState,
+    clone_index,
+)
 
 
 def camera_pose(q_nb, p_n, R_bc, p_bc):
@@ -13,32 +41,56 @@ def camera_pose(q_nb, p_n, R_bc, p_bc):
     return q_nc, p_n + quat_to_rot(q_nb) @ p_bc
 
 
-def clone_jacobian(q_nb, p_bc) -> jnp.ndarray:
-    """J_N (6x15), eq (18): ``phi_C = phi``, ``dp_C = dp + [(R_nb p_bc) x] phi``."""
-    J = jnp.zeros((CLONE_DIM, IMU_DIM))
-    J = J.at[0:3, 0:3].set(jnp.eye(3))
-    J = J.at[3:6, 0:3].set(skew(quat_to_rot(q_nb) @ p_bc))
-    return J.at[3:6, 6:9].set(jnp.eye(3))
+def clone_pose(nav: NavState, omega_b, calib: Calibration, delta):
+    """Camera pose (q_nc, p_nc) at IMU time ``nav.t + delta`` (s): the body moved on at the
+    bias-corrected rate ``omega_b - bg_b`` (rad/s) and velocity ``v_n``, then the extrinsic."""
+    q_nb = quat_mul(nav.q_nb, quat_from_rotvec((omega_b - nav.bg_b) * delta))
+    p_n = nav.p_n + nav.v_n * delta
+    return quat_mul(q_nb, calib.q_bc), p_n + quat_to_rot(q_nb) @ calib.p_bc
 
 
-def augment(state: FilterState, slot, frame, R_bc, p_bc, fej: bool = False) -> FilterState:
-    """Clone the current camera pose into the empty window ``slot`` and grow P accordingly.
+def clone_jacobian(nav: NavState, omega_b, calib: Calibration, delta) -> jnp.ndarray:
+    """J (6 x 22): the clone's error ``(phi_C, dp_C)`` of `clone_pose` against the IMU and
+    calibration errors, eq (18) extended. With ``R' = R_nb exp([w delta x])``,
+    ``w = omega_b - bg_b`` and ``B = R' J_r(w delta) delta``:
+    ``phi_C = phi - B eps + R' theta_bc - R' w dtd``;
+    ``dp_C = dp + delta dv + [(R' p_bc) x] (phi - B eps) + R' dp_bc + (v + R'(w x p_bc)) dtd``.
+    """
+    w = omega_b - nav.bg_b
+    R1 = quat_to_rot(quat_mul(nav.q_nb, quat_from_rotvec(w * delta)))
+    B = R1 @ so3_left_jacobian(-w * delta) * delta
+    S = skew(R1 @ calib.p_bc)
+    eye = jnp.eye(3)
+    J = jnp.zeros((CLONE_DIM, CORE_DIM))
+    J = J.at[0:3, ATT].set(eye).at[0:3, BG].set(-B).at[0:3, EXT_ROT].set(R1)
+    J = J.at[0:3, TIME_OFFSET].set(-R1 @ w)
+    J = J.at[3:6, ATT].set(S).at[3:6, VEL].set(delta * eye).at[3:6, POS].set(eye)
+    J = J.at[3:6, BG].set(-S @ B).at[3:6, EXT_POS].set(R1)
+    return J.at[3:6, TIME_OFFSET].set(nav.v_n + R1 @ jnp.cross(w, calib.p_bc))
+
+
+def augment(state: FilterState, slot, frame, time_offset_s0: float,
+            fej: bool = False) -> FilterState:
+    """Clone the camera pose at this image's IMU time into the empty window ``slot`` and grow
+    P accordingly; ``time_offset_s0``: the configured offset the propagation used.
 
     The clone's first estimate is the camera pose of the IMU state's first estimate (the pose
     as propagated, before this frame's updates), as if cloned before them; with ``fej`` the
     Jacobian `clone_jacobian` is taken there too, so the clone's unobservable directions are
     those of the IMU state's."""
-    nav = state.nav
-    q_nc, p_nc = camera_pose(nav.q_nb, nav.p_n, R_bc, p_bc)
-    q_nc_fej, p_nc_fej = camera_pose(state.nav_fej.q_nb, state.nav_fej.p_n, R_bc, p_bc)
-    J = clone_jacobian((state.nav_fej if fej else nav).q_nb, p_bc)
+    nav, calib = state.nav, state.calib
+    delta = calib.time_offset_s - time_offset_s0
+    q_nc, p_nc = clone_pose(nav, state.omega_b, calib, delta)
+    q_nc_fej, p_nc_fej = clone_pose(state.nav_fej, state.omega_b, calib, delta)
+    lin = state.nav_fej._replace(bg_b=nav.bg_b) if fej else nav
+    J = clone_jacobian(lin, state.omega_b, calib, delta)
     P = state.P
     start = jnp.asarray(clone_index(slot), jnp.int32)
     zero = jnp.zeros((), jnp.int32)
-    rows = J @ P[:IMU_DIM, :]
+    rows = J @ P[:CORE_DIM, :]
     P = lax.dynamic_update_slice(P, rows, (start, zero))
     P = lax.dynamic_update_slice(P, rows.T, (zero, start))
-    P = lax.dynamic_update_slice(P, J @ P[:IMU_DIM, :IMU_DIM] @ J.T, (start, start))
+    P = lax.dynamic_update_slice(P, J @ P[:CORE_DIM, :CORE_DIM] @ J.T, (start, start))
     c = state.clones
     clones = c._replace(
         q_nc=c.q_nc.at[slot].set(q_nc),

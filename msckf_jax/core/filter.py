@@ -10,10 +10,12 @@ from msckf_jax.config import Config
 from msckf_jax.core import ins, slam
 from msckf_jax.core.augment import augment
 from msckf_jax.core.state import (
+    Calibration,
     FilterState,
     FramePlan,
     FrameReport,
     NavState,
+    calibration,
     empty_report,
     initial_state,
 )
@@ -37,7 +39,8 @@ class FrameStages(NamedTuple):
 
 
 class Filter(NamedTuple):
-    """``init(nav, noise) -> state``; ``propagate(state, chunk, noise)``;
+    """``init(nav, noise, calib=None) -> state`` (``calib``: a `Calibration` to start from,
+    default the configured one); ``propagate(state, chunk, noise)``;
     ``on_frame(state, plan, noise) -> (state, report)`` (jitted), and its `FrameStages`."""
 
     init: callable
@@ -51,18 +54,21 @@ def make_filter(config: Config) -> Filter:
 
     Cached: configurations that differ only in their noise share one set of compiled functions.
     """
-    return _make_filter(config.camera, config.imu.gravity, config.filter)
+    return _make_filter(config.camera, config.imu.gravity, config.calibration, config.filter)
 
 
 @functools.lru_cache(maxsize=8)
-def _make_filter(camera, gravity: float, fcfg) -> Filter:
-    R_bc, p_bc = camera.R_bc, camera.p_bc  # numpy: constants even when first built in a trace
+def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
     fu, fv = camera.intrinsics[:2]
     focal = 0.5 * (fu + fv)
     L = fcfg.max_slam_features
+    calib_sigma = ccfg.prior_sigma()
+    offset0 = ccfg.time_offset_s
 
-    def init(nav: NavState, noise) -> FilterState:
-        return initial_state(nav, noise, fcfg.max_clones, fcfg.max_features, L)
+    def init(nav: NavState, noise, calib: Calibration | None = None) -> FilterState:
+        calib = calibration(camera.R_bc, camera.p_bc, offset0) if calib is None else calib
+        return initial_state(nav, noise, fcfg.max_clones, fcfg.max_features, L, calib,
+                             calib_sigma)
 
     def propagate(state, chunk, noise):
         return ins.propagate(state, chunk, noise, gravity, fcfg.fej)
@@ -101,7 +107,7 @@ def _make_filter(camera, gravity: float, fcfg) -> Filter:
         state = jax.lax.cond(state.clones.valid[plan.slot], lambda s: marginalize(
             slam.reanchor(s, plan.slot, fcfg.fej) if L > 0 else s, plan.slot), lambda s: s,
             state)
-        state = augment(state, plan.slot, plan.frame, R_bc, p_bc, fcfg.fej)
+        state = augment(state, plan.slot, plan.frame, offset0, fcfg.fej)
         state = record_observations(state, plan.slot, plan.xy, plan.seen)
         if L > 0:
             sigma2 = (noise.pixel_noise / focal) ** 2

@@ -144,8 +144,9 @@ def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float,
     chunks. The propagated state is its own first estimate (``state.nav_fej``)."""
 
     def step(carry, sample):
-        nav, nav_fej, P_ii, Phi_acc = carry
+        nav, nav_fej, P_ii, Phi_acc, omega_b = carry
         dt, gyro_b, accel_b = sample
+        omega_b = jnp.where(dt > 0, gyro_b, omega_b)
         nav_next = mechanize(nav, dt, gyro_b, accel_b, noise, gravity)
         if fej:
             lin = nav_fej._replace(bg_b=nav.bg_b, ba_b=nav.ba_b)  # biases: the estimate used
@@ -158,13 +159,13 @@ def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float,
             lin, nav_fej = nav, nav_next
             Phi = transition_matrix(nav, dt, gyro_b, accel_b, noise)
         P_ii = Phi @ P_ii @ Phi.T + discrete_noise(Phi, lin, dt, accel_b, noise)
-        return (nav_next, nav_fej, _symmetrize(P_ii), Phi @ Phi_acc), None
+        return (nav_next, nav_fej, _symmetrize(P_ii), Phi @ Phi_acc, omega_b), None
 
     P = state.P
-    carry0 = (state.nav, state.nav_fej, P[:IMU_DIM, :IMU_DIM], jnp.eye(IMU_DIM))
-    (nav, nav_fej, P_ii, Phi_acc), _ = jax.lax.scan(step, carry0, chunk)
+    carry0 = (state.nav, state.nav_fej, P[:IMU_DIM, :IMU_DIM], jnp.eye(IMU_DIM), state.omega_b)
+    (nav, nav_fej, P_ii, Phi_acc, omega_b), _ = jax.lax.scan(step, carry0, chunk)
     P_ic = Phi_acc @ P[:IMU_DIM, IMU_DIM:]
     P = P.at[:IMU_DIM, :IMU_DIM].set(P_ii)
     P = P.at[:IMU_DIM, IMU_DIM:].set(P_ic)
     P = P.at[IMU_DIM:, :IMU_DIM].set(P_ic.T)
-    return state._replace(nav=nav, nav_fej=nav_fej, P=P)
+    return state._replace(nav=nav, nav_fej=nav_fej, omega_b=omega_b, P=P)

@@ -29,10 +29,11 @@ from msckf_jax.core.geometry import quat_to_rot, skew
 from msckf_jax.core.linalg import inv_spd
 from msckf_jax.core.state import (
     CLONE_DIM,
-    IMU_DIM,
+    CORE_DIM,
     LANDMARK_DIM,
     FilterState,
     LandmarkMap,
+    clone_index,
     clone_rows,
     landmark_rows,
 )
@@ -224,7 +225,7 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
     keep = move & exists
     P = jax.lax.cond(jnp.any(keep), lambda P: replace_rows(
         P, G, jnp.repeat(keep, LANDMARK_DIM), jnp.zeros((LANDMARK_DIM * L,) * 2),
-        slice(IMU_DIM, None)), lambda P: P, state.P)
+        slice(CORE_DIM, None)), lambda P: P, state.P)
     landmarks = LandmarkMap(jnp.where(keep[:, None], lam, lm.lam),
                             jnp.where(keep[:, None], lam_fej, lm.lam_fej),
                             jnp.where(keep, new, lm.anchor), lm.valid)
@@ -276,8 +277,8 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
     n = P.shape[0]
     start = landmark_rows(N).start
     six, three = jnp.arange(CLONE_DIM), jnp.arange(LANDMARK_DIM)
-    rows_c = IMU_DIM + CLONE_DIM * slot + six  # (6,)
-    rows_A = IMU_DIM + CLONE_DIM * lm.anchor[:, None] + six  # (L, 6)
+    rows_c = clone_index(slot) + six  # (6,)
+    rows_A = clone_index(lm.anchor[:, None]) + six  # (L, 6)
     rows_l = start + LANDMARK_DIM * jnp.arange(L)[:, None] + three  # (L, 3)
     HP = (jnp.einsum("lkc,cn->lkn", blocks.H_c, P[rows_c])
           + jnp.einsum("lkc,lcn->lkn", blocks.H_A, P[rows_A])

@@ -1,14 +1,16 @@
 """Filter state pytrees: nominal navigation state, clone window, covariance.
 
 Error state (eq 9, 13), the order of the covariance rows:
-``[phi (3), dv_n (3), dp_n (3), eps_b (3), nabla_b (3), (phi_Ci, dp_Ci) for each clone slot,
-dlam_l for each landmark slot]``.
+``[phi (3), dv_n (3), dp_n (3), eps_b (3), nabla_b (3), theta_bc (3), dp_bc (3), dtd (1),
+(phi_Ci, dp_Ci) for each clone slot, dlam_l for each landmark slot]``.
 ``phi``, ``dv_n``, ``dp_n`` follow the navigation convention estimate = truth + error with
 ``R_nb(est) = (I - [phi x]) R_nb``; ``eps_b``, ``nabla_b`` are the residual (uncompensated)
 gyro drift and accel bias, true minus estimated, which is what eq (7) and F of eq (11) mean.
 A landmark's error ``dlam`` (3) is that of its anchored inverse depth (`msckf_jax.core.slam`),
-estimate minus truth. The covariance is ``(15 + 6 N_max + 3 L_max)^2`` always; rows of empty
-clone and landmark slots are zero.
+estimate minus truth. The camera-IMU calibration's errors (`Calibration`) follow the same
+conventions: ``R_bc(est) = (I - [theta_bc x]) R_bc``, ``dp_bc`` and ``dtd`` estimate minus
+truth; their rows are zero when the calibration is not estimated. The covariance is
+``(22 + 6 N_max + 3 L_max)^2`` always; rows of empty clone and landmark slots are zero.
 
 Also the per-frame inputs and outputs of the jitted filter: `ImuChunk` (the IMU intervals up to
 a frame), `FramePlan` (the frame's observations and update rows, planned on the host) and
@@ -20,10 +22,17 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from msckf_jax.core.geometry import rot_to_quat
+
 IMU_DIM = 15
+CALIB_DIM = 7
+CORE_DIM = IMU_DIM + CALIB_DIM  # the rows before the clone window
 CLONE_DIM = 6
 LANDMARK_DIM = 3
-ATT, VEL, POS, BG, BA = (slice(i, i + 3) for i in range(0, 15, 3))
+ATT, VEL, POS, BG, BA, EXT_ROT, EXT_POS = (slice(i, i + 3) for i in range(0, 21, 3))
+CALIB = slice(IMU_DIM, CORE_DIM)
+TIME_OFFSET = CORE_DIM - 1
+NO_CALIBRATION_PRIOR = (0.0,) * CALIB_DIM  # std of a calibration that is not estimated
 
 
 class NavState(NamedTuple):
@@ -64,13 +73,29 @@ class LandmarkMap(NamedTuple):
     valid: jnp.ndarray  # (L,) bool
 
 
+class Calibration(NamedTuple):
+    """Camera-IMU calibration estimate: the extrinsic and the clock offset."""
+
+    q_bc: jnp.ndarray  # (4,) camera -> body
+    p_bc: jnp.ndarray  # (3,) m, camera origin in the body frame
+    time_offset_s: jnp.ndarray  # () s, t_imu = t_cam + time_offset_s
+
+
+def calibration(R_bc, p_bc, time_offset_s) -> Calibration:
+    """`Calibration` from a rotation matrix, a translation and an offset (float64)."""
+    f64 = lambda x: jnp.asarray(np.asarray(x, dtype=np.float64))  # noqa: E731
+    return Calibration(rot_to_quat(f64(R_bc)), f64(p_bc), f64(time_offset_s))
+
+
 class FilterState(NamedTuple):
     """Everything the filter carries from one step to the next."""
 
     nav: NavState
     nav_fej: NavState  # the IMU state's first estimate: as propagated, before any update
+    calib: Calibration
+    omega_b: jnp.ndarray  # (3,) rad/s, measured body rate of the last IMU interval
     clones: CloneWindow
-    P: jnp.ndarray  # (15 + 6N + 3L)^2 error-state covariance
+    P: jnp.ndarray  # (22 + 6N + 3L)^2 error-state covariance
     tracks: TrackTable
     landmarks: LandmarkMap
 
@@ -132,17 +157,23 @@ def empty_report() -> FrameReport:
 
 def clone_index(slot):
     """First covariance row of clone ``slot``."""
-    return IMU_DIM + CLONE_DIM * slot
+    return CORE_DIM + CLONE_DIM * slot
 
 
 def clone_rows(max_clones: int) -> slice:
     """The covariance rows of the whole clone window."""
-    return slice(IMU_DIM, IMU_DIM + CLONE_DIM * max_clones)
+    return slice(CORE_DIM, CORE_DIM + CLONE_DIM * max_clones)
 
 
 def landmark_rows(max_clones: int) -> slice:
     """The covariance rows of every landmark slot (after the window)."""
-    return slice(IMU_DIM + CLONE_DIM * max_clones, None)
+    return slice(CORE_DIM + CLONE_DIM * max_clones, None)
+
+
+def calibration_sigma(P) -> jnp.ndarray:
+    """(7,) std of the calibration error state in ``P``: rotation (rad), translation (m),
+    time offset (s)."""
+    return jnp.sqrt(jnp.diag(P)[CALIB])
 
 
 def nav_state(t, q_nb, v_n, p_n, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)) -> NavState:
@@ -172,26 +203,31 @@ def empty_landmarks(max_landmarks: int) -> LandmarkMap:
                        jnp.zeros(max_landmarks, dtype=bool))
 
 
-def initial_covariance(noise, max_clones: int, max_landmarks: int = 0) -> jnp.ndarray:
-    """Diagonal initial covariance of the IMU block from the config's initial sigmas (the
-    clone and landmark blocks empty)."""
+def initial_covariance(noise, max_clones: int, max_landmarks: int = 0,
+                       calib_sigma=NO_CALIBRATION_PRIOR) -> jnp.ndarray:
+    """Diagonal initial covariance of the IMU block from the config's initial sigmas and of
+    the calibration block from ``calib_sigma`` (7,) (the clone and landmark blocks empty)."""
     sig = jnp.concatenate([
         jnp.full(3, noise.init_sigma_attitude),
         jnp.full(3, noise.init_sigma_velocity),
         jnp.full(3, noise.init_sigma_position),
         jnp.full(3, noise.init_sigma_gyro_drift),
         jnp.full(3, noise.init_sigma_accel_bias),
+        jnp.asarray(calib_sigma, dtype=jnp.float64),
         jnp.zeros(CLONE_DIM * max_clones + LANDMARK_DIM * max_landmarks),
     ])
     return jnp.diag(sig**2)
 
 
 def initial_state(nav: NavState, noise, max_clones: int, max_features: int,
-                  max_landmarks: int = 0) -> FilterState:
+                  max_landmarks: int = 0, calib: Calibration | None = None,
+                  calib_sigma=NO_CALIBRATION_PRIOR) -> FilterState:
     """Filter state with an empty window, no tracks or landmarks, and the configured initial
-    uncertainty."""
+    uncertainty; ``calib`` (default: identity extrinsic, no offset) with prior std
+    ``calib_sigma`` (7,)."""
     tracks = TrackTable(jnp.zeros((max_features, max_clones, 2)),
                         jnp.zeros((max_features, max_clones), dtype=bool))
-    return FilterState(nav, nav, empty_window(max_clones),
-                       initial_covariance(noise, max_clones, max_landmarks), tracks,
-                       empty_landmarks(max_landmarks))
+    calib = calibration(np.eye(3), np.zeros(3), 0.0) if calib is None else calib
+    return FilterState(nav, nav, calib, jnp.zeros(3), empty_window(max_clones),
+                       initial_covariance(noise, max_clones, max_landmarks, calib_sigma),
+                       tracks, empty_landmarks(max_landmarks))

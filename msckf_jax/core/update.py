@@ -21,9 +21,12 @@ from msckf_jax.core.state import (
     BA,
     BG,
     CLONE_DIM,
+    EXT_POS,
+    EXT_ROT,
     IMU_DIM,
     LANDMARK_DIM,
     POS,
+    TIME_OFFSET,
     VEL,
     FilterState,
     clone_rows,
@@ -221,6 +224,12 @@ def apply_correction(state: FilterState, dx) -> FilterState:
         bg_b=nav.bg_b + dx[BG],
         ba_b=nav.ba_b + dx[BA],
     )
+    cal = state.calib
+    calib = cal._replace(
+        q_bc=quat_normalize(quat_mul(quat_from_rotvec(dx[EXT_ROT]), cal.q_bc)),
+        p_bc=cal.p_bc - dx[EXT_POS],
+        time_offset_s=cal.time_offset_s - dx[TIME_OFFSET],
+    )
     c, lm = state.clones, state.landmarks
     N = c.valid.shape[0]
     d = dx[clone_rows(N)].reshape(-1, CLONE_DIM) * c.valid[:, None]
@@ -229,7 +238,8 @@ def apply_correction(state: FilterState, dx) -> FilterState:
         p_nc=c.p_nc - d[:, 3:6],
     )
     d_lam = dx[landmark_rows(N)].reshape(-1, LANDMARK_DIM) * lm.valid[:, None]
-    return state._replace(nav=nav, clones=clones, landmarks=lm._replace(lam=lm.lam - d_lam))
+    return state._replace(nav=nav, calib=calib, clones=clones,
+                          landmarks=lm._replace(lam=lm.lam - d_lam))
 
 
 def zero_motion_residual(nav, gyro_mean_b, accel_mean_b, gravity: float):

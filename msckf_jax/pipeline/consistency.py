@@ -36,7 +36,7 @@ def perturbed_start(sim: Simulation, noise, rng):
     """Initial estimate: the true first state with an error drawn from the initial covariance
     (biases start at zero: the simulator draws the true ones from the same prior)."""
     truth = sim.truth
-    sig = np.sqrt(np.diag(np.asarray(initial_covariance(noise, 0))))
+    sig = np.sqrt(np.diag(np.asarray(initial_covariance(noise, 0))))[:15]
     dx = rng.normal(size=15) * sig
     q = quat_mul(quat_from_rotvec(jnp.asarray(-dx[0:3])), jnp.asarray(truth.q_nb[0]))
     return nav_state(truth.t[0], np.asarray(q), truth.v_n[0] + dx[3:6], truth.p_n[0] + dx[6:9])

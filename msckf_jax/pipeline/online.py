@@ -17,7 +17,15 @@ from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.filter import make_filter
 from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.core.slam import landmark_positions
-from msckf_jax.core.state import POS, FilterState, FrameReport, NavState
+from msckf_jax.core.state import (
+    IMU_DIM,
+    POS,
+    Calibration,
+    FilterState,
+    FrameReport,
+    NavState,
+    calibration_sigma,
+)
 from msckf_jax.datasets.sequence import ImuSamples, Sequence
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
@@ -25,6 +33,7 @@ from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
 from msckf_jax.pipeline.planning import (
     frame_chunks,
     frames_by_index,
+    imu_frame_times,
     imu_gaps,
     imu_window,
     planner_for,
@@ -41,6 +50,8 @@ class RunResult(NamedTuple):
     P_imu: np.ndarray  # (Nf, 15, 15) covariance of the IMU error state
     landmarks_n: np.ndarray  # (Nf, L, 3) m, each landmark slot's point after the frame (NaN: empty)
     reports: FrameReport  # stacked per frame
+    calib: Calibration  # stacked per frame: the camera-IMU calibration estimate
+    calib_sigma: np.ndarray  # (Nf, 7) its std: rotation (rad), translation (m), offset (s)
     too_short: int  # due features not used: too few observations
     over_capacity: int  # due features not used: more than the update capacity in a frame
     resets: int  # times the filter diverged and was reset
@@ -89,13 +100,14 @@ def run_tracks(tracks: TrackSequence, config: Config, nav0: NavState, noise=None
                progress=None) -> RunResult:
     """Run the filter from ``nav0`` over the pre-tracked frames at or after ``nav0.t``."""
     frames = frames_by_index(tracks)
-    return run_frames(tracks.frame_t, tracks.imu(), lambda k, state: frames[k], config, nav0,
-                      noise, progress)
+    return run_frames(imu_frame_times(tracks.frame_t, config), tracks.imu(),
+                      lambda k, state: frames[k], config, nav0, noise, progress)
 
 
 def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState, noise=None,
                progress=None, warn=None) -> RunResult:
-    """The filter from ``nav0`` over the frames at ``frame_t`` (s) at or after ``nav0.t``.
+    """The filter from ``nav0`` over the frames at ``frame_t`` (s, on the IMU clock:
+    `imu_frame_times`) at or after ``nav0.t``.
 
     ``observe(k, state) -> (ids, xy)``: the features of frame ``k``, given the filter state
     propagated to its time. ``progress(t, nav)`` is called once per frame with its estimate;
@@ -110,7 +122,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     filt = make_filter(config)
     state, plans = filt.init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
-    out_t, out_p, out_q, out_v, out_s, out_l, reports = [], [], [], [], [], [], []
+    out_t, out_p, out_q, out_v, out_s, out_l, reports, calib = [], [], [], [], [], [], [], []
     no_landmarks = np.zeros((0, 3))
     too_short, over_capacity, resets, restarts, gated_streak = 0, 0, 0, 0, 0
     good_nav = jax.device_get(nav0)
@@ -135,7 +147,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s, over "
                  f"imu.max_bridge_s = {config.imu.max_bridge_s} s: the filter restarts after it")
             nav = jax.device_get(propagate(state, t_now, t_gap).nav)
-            state = filt.init(nav._replace(t=t_end), noise)
+            state = filt.init(nav._replace(t=t_end), noise, state.calib)
             plans, gated_streak = planner_for(config), 0
             t_now, restarts = t_end, restarts + 1
         if t_frame < t_now:
@@ -151,9 +163,10 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         too_short += stats.too_short
         over_capacity += stats.over_capacity
         state, report = filt.on_frame(state, plan, noise)
-        nav, P_imu, report, points = jax.device_get((
-            state.nav, state.P[:15, :15], report,
-            landmark_positions(state) if fcfg.max_slam_features else no_landmarks))
+        nav, P_imu, report, points, cal = jax.device_get((
+            state.nav, state.P[:IMU_DIM, :IMU_DIM], report,
+            landmark_positions(state) if fcfg.max_slam_features else no_landmarks,
+            (state.calib, calibration_sigma(state.P))))
         fused = report.used > 0 or report.slam_used > 0
         gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
         diverged = divergence(nav, P_imu, gated_streak, fcfg)
@@ -163,7 +176,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
                  "reset")
             state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
-            nav, P_imu = jax.device_get((state.nav, state.P[:15, :15]))
+            nav, P_imu, cal = jax.device_get((state.nav, state.P[:IMU_DIM, :IMU_DIM],
+                                              (state.calib, calibration_sigma(state.P))))
         good_nav = nav
         out_t.append(t_frame)
         out_p.append(nav.p_n)
@@ -172,12 +186,16 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         out_s.append(P_imu)
         out_l.append(points)
         reports.append(report)
+        calib.append(cal)
         if progress is not None:
             progress(t_frame, nav)
     wall = time.perf_counter() - start
     stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
+    cal = (Calibration(*(np.asarray(x) for x in zip(*(c for c, _ in calib)))) if calib else
+           Calibration(np.zeros((0, 4)), np.zeros((0, 3)), np.zeros(0)))
     return RunResult(np.asarray(out_t), np.asarray(out_p), np.asarray(out_q), np.asarray(out_v),
                      np.asarray(out_s), np.asarray(out_l).reshape(len(out_t), -1, 3), stacked,
+                     cal, np.asarray([s for _, s in calib]).reshape(-1, 7),
                      too_short, over_capacity, resets, restarts, wall)
 
 

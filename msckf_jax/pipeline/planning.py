@@ -203,6 +203,11 @@ def imu_window(imu: ImuSamples, t: float, window_s: float) -> ImuWindow:
     return ImuWindow(imu.gyro_b[lo:hi].mean(axis=0), imu.accel_b[lo:hi].mean(axis=0), span)
 
 
+def imu_frame_times(frame_t, config: Config) -> np.ndarray:
+    """Frame times ``t_cam`` (s) on the IMU clock: ``t_cam + calibration.time_offset_s``."""
+    return np.asarray(frame_t, dtype=np.float64) + config.calibration.time_offset_s
+
+
 def frames_by_index(tracks: TrackSequence):
     """(ids, xy) of each frame."""
     order = np.argsort(tracks.obs_frame, kind="stable")

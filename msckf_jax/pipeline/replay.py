@@ -20,13 +20,22 @@ import numpy as np
 
 from msckf_jax.config import Config
 from msckf_jax.core.filter import Filter, make_filter
-from msckf_jax.core.state import IMU_DIM, FramePlan, FrameReport, ImuChunk, NavState
+from msckf_jax.core.state import (
+    IMU_DIM,
+    Calibration,
+    FramePlan,
+    FrameReport,
+    ImuChunk,
+    NavState,
+    calibration_sigma,
+)
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.pipeline.planning import (
     bucket_sizes,
     frame_chunks,
     frames_by_index,
+    imu_frame_times,
     imu_window,
     planner_for,
 )
@@ -48,6 +57,8 @@ class ReplayResult(NamedTuple):
     v_n: jnp.ndarray  # (T, 3) m/s
     P_imu: jnp.ndarray  # (T, 15, 15) covariance of the IMU error state (its diagonal: variances)
     reports: FrameReport  # (T,) each
+    calib: Calibration  # (T, ...) the camera-IMU calibration estimate
+    calib_sigma: jnp.ndarray  # (T, 7) its std: rotation (rad), translation (m), offset (s)
 
 
 def slice_tracks(tracks: TrackSequence, t0: float, t1: float) -> TrackSequence:
@@ -100,11 +111,12 @@ def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequ
     frames = frames_by_index(tracks)
     imu = tracks.imu()
     planner = planner_for(config)
-    first = int(np.searchsorted(tracks.frame_t, float(nav0.t) - 1e-9))
+    frame_t = imu_frame_times(tracks.frame_t, config)
+    first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
     t_prev = float(nav0.t)
     chunks, plans = [], []
-    for k in range(first, len(tracks.frame_t)):
-        t_frame = float(tracks.frame_t[k])
+    for k in range(first, len(frame_t)):
+        t_frame = float(frame_t[k])
         chunks.append(frame_chunk(imu, t_prev, t_frame, fcfg.max_imu_per_frame))
         window = imu_window(imu, t_frame, fcfg.zupt_window_s)
         plans.append(planner.plan(*frames[k], window)[0])
@@ -112,7 +124,7 @@ def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequ
     imu_capacity = max(int(np.count_nonzero(np.asarray(c.dt))) for c in chunks) or 1
     chunks = [ImuChunk(*(x[:imu_capacity] for x in c)) for c in chunks]
     K = max(len(p.update_rows) for p in plans)
-    return PaddedSequence(jnp.asarray(tracks.frame_t[first:]), stack(chunks),
+    return PaddedSequence(jnp.asarray(frame_t[first:]), stack(chunks),
                           stack([pad_plan(p, K) for p in plans]))
 
 
@@ -197,7 +209,8 @@ def _replay_program(filt: Filter, bucketed: bool):
             state, report = on_frame(state, plan, noise)
             nav = state.nav
             return state, ReplayResult(nav.p_n, nav.q_nb, nav.v_n,
-                                       state.P[:IMU_DIM, :IMU_DIM], report)
+                                       state.P[:IMU_DIM, :IMU_DIM], report, state.calib,
+                                       calibration_sigma(state.P))
 
         _, out = jax.lax.scan(body, filt.init(nav0, noise), (padded.imu, padded.plan))
         return out

@@ -2,9 +2,9 @@
 folder or a bag, frontend and backend in step) or over pre-tracked features (`replay_tracks`).
 
 Each writes ``DIR/trajectory.txt`` (TUM, flushed frame by frame, so it survives an error or
-Ctrl-C) and ``DIR/metrics.json``, and returns a `Run` (the metrics, the per-frame result and
-the ground truth, for plots). Bad input raises `InputError`, `ConfigError` or `NotStillError`
-with a message that names the file.
+Ctrl-C), ``DIR/metrics.json`` and ``DIR/calibration.yaml``, and returns a `Run` (the metrics,
+the per-frame result and the ground truth, for plots). Bad input raises `InputError`,
+`ConfigError` or `NotStillError` with a message that names the file.
 """
 
 import json
@@ -14,9 +14,11 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+import yaml
 from tqdm import tqdm
 
 from msckf_jax.config import Config, default_config_path, load_config
+from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.datasets.bags import BagSequence
 from msckf_jax.datasets.euroc import EurocSequence
 from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth, poses
@@ -27,7 +29,7 @@ from msckf_jax.errors import InputError
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import start_state
 from msckf_jax.pipeline.online import OnlineFrontend, RunResult, run_frames, warn_stderr
-from msckf_jax.pipeline.planning import frames_by_index
+from msckf_jax.pipeline.planning import frames_by_index, imu_frame_times
 
 
 class LogProgress:
@@ -79,10 +81,12 @@ class Run(NamedTuple):
 
 def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, gt_source,
             init: str, out_dir, show_progress: bool = True) -> Run:
-    """The filter over ``frame_t`` with ``observe`` (see `run_frames`), a TUM trajectory
-    written as it goes, a progress bar and the run's metrics (ATE when ``gt`` is given).
+    """The filter over the images stamped ``frame_t`` (s, camera clock) with ``observe`` (see
+    `run_frames`), a TUM trajectory written as it goes (IMU clock), a progress bar, the run's
+    metrics (ATE when ``gt`` is given) and ``DIR/calibration.yaml`` (`write_calibration`).
     Frames before the first IMU sample are skipped with a warning. ``source``: the input's
     name, for messages."""
+    frame_t = imu_frame_times(frame_t, config)
     first = int(np.searchsorted(frame_t, imu.t[0]))
     if first == len(frame_t):
         raise InputError(f"{source}: no image after the first IMU sample "
@@ -131,7 +135,26 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
     }
     if gt is not None:
         metrics["ate_rmse_m"] = round(ate_rmse(poses(result.t, result.p_n, result.q_nb), gt), 4)
+    write_calibration(result, out / "calibration.yaml")
     return Run(metrics, result, gt)
+
+
+def write_calibration(result: RunResult, path) -> None:
+    """The run's final camera-IMU calibration as YAML: ``T_body_cam`` (4x4, camera -> body,
+    as ``camera.T_body_cam``) and ``time_offset_s`` (``t_imu = t_cam + time_offset_s``), with
+    their final std (the configured values, std 0, where not estimated)."""
+    cal, sigma = result.calib, result.calib_sigma
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(quat_to_rot(cal.q_bc[-1]))
+    T[:3, 3] = cal.p_bc[-1]
+    data = {
+        "T_body_cam": [[float(x) for x in row] for row in T],
+        "time_offset_s": float(cal.time_offset_s[-1]),
+        "sigma_rotation_deg": [round(float(x), 6) for x in np.degrees(sigma[-1, 0:3])],
+        "sigma_translation_m": [round(float(x), 6) for x in sigma[-1, 3:6]],
+        "sigma_time_offset_s": round(float(sigma[-1, 6]), 7),
+    }
+    Path(path).write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
 
 
 def write_metrics(run: Run, out_dir) -> Run:

@@ -37,6 +37,7 @@ from msckf_jax.datasets.tracks import TrackSequence, load_tracks
 from msckf_jax.errors import InputError
 from msckf_jax.pipeline.evaluation import associate, ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at, start_state
+from msckf_jax.pipeline.planning import imu_frame_times
 from msckf_jax.pipeline.replay import PaddedSequence, ReplayResult, prepare, replay, replay_program
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -186,7 +187,8 @@ def tune_tracks(tracks_path, loss_kind: str, gt_path=None, config_path=None, ste
     if loss_kind == "ate" and gt is None:
         raise InputError("--loss ate needs ground truth (--gt)")
     init = "gt" if gt is not None else "static"
-    nav0 = start_state(init, imu, float(tracks.frame_t[0]), gt, gt_path, config)
+    nav0 = start_state(init, imu, float(imu_frame_times(tracks.frame_t, config)[0]), gt,
+                       gt_path, config)
     data = loss_data(prepare(tracks, config, nav0), nav0, gt)
     result = tune(loss_function(loss_kind, config), data, config.noise, steps, learning_rate,
                   progress=progress)
@@ -202,7 +204,7 @@ class Split(NamedTuple):
 
 def prepared(tracks: TrackSequence, gt: GroundTruth, config: Config) -> Split:
     """``tracks`` from the ground-truth state at their first frame, with the ground truth."""
-    nav0 = nav_state_at(gt, float(tracks.frame_t[0]))
+    nav0 = nav_state_at(gt, float(imu_frame_times(tracks.frame_t, config)[0]))
     return Split(loss_data(prepare(tracks, config, nav0), nav0, gt), gt)
 
 

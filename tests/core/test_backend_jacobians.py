@@ -5,15 +5,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from msckf_jax.core.augment import camera_pose, clone_jacobian
-from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3_log
+from msckf_jax.core.augment import clone_jacobian, clone_pose
+from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot, skew, so3_exp, so3_log
+from msckf_jax.core.state import calibration
 from msckf_jax.core.triangulate import (
     inverse_depth_jacobian,
     inverse_depth_residual,
     relative_poses,
 )
 from msckf_jax.core.update import feature_blocks, projection_jacobian
-from tests.helpers import assert_jacobian
+from tests.helpers import assert_jacobian, random_nav
 
 RNG = np.random.default_rng(7)
 
@@ -22,24 +23,46 @@ def _rot(v):
     return quat_from_rotvec(jnp.asarray(v, dtype=float))
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_clone_jacobian_eq18(seed, config):
-    """J_N of eq (18) is the derivative of the camera-pose error w.r.t. the IMU error."""
-    rng = np.random.default_rng(seed)
-    q_nb, p_n = _rot(rng.normal(size=3)), jnp.asarray(rng.normal(size=3))
-    R_bc, p_bc = jnp.asarray(config.camera.R_bc), jnp.asarray(config.camera.p_bc) * (1 + seed)
+def _perturbed_clone(nav, omega_b, calib, delta0, dx):
+    """The clone pose of `clone_pose` with the IMU and calibration errors ``dx`` (22,) put into
+    the estimate (navigation conventions: estimate = truth + error, ``R_est = (I - [phi x]) R``,
+    the gyro drift's ``eps = true - estimate``)."""
+    nav_est = nav._replace(q_nb=quat_mul(quat_from_rotvec(-dx[0:3]), nav.q_nb),
+                           v_n=nav.v_n + dx[3:6], p_n=nav.p_n + dx[6:9],
+                           bg_b=nav.bg_b - dx[9:12])
+    calib_est = calib._replace(q_bc=quat_mul(quat_from_rotvec(-dx[15:18]), calib.q_bc),
+                               p_bc=calib.p_bc + dx[18:21],
+                               time_offset_s=calib.time_offset_s + dx[21])
+    return clone_pose(nav_est, omega_b, calib_est, delta0 + dx[21])
 
-    def cam_error(dx):
-        q_est = quat_mul(quat_from_rotvec(-dx[0:3]), q_nb)  # R_est = (I - [phi x]) R
-        q_c_est, p_c_est = camera_pose(q_est, p_n + dx[6:9], R_bc, p_bc)
-        q_c, p_c = camera_pose(q_nb, p_n, R_bc, p_bc)
+
+@pytest.mark.parametrize("seed,delta", [(0, 0.0), (1, 0.01), (2, -0.03), (3, 1e-5), (4, 0.2)])
+def test_clone_jacobian_with_calibration(seed, delta, config):
+    """J (6 x 22) of eq (18), extended to the extrinsic and the time offset, is the derivative
+    of the clone's error w.r.t. the IMU and calibration errors, for clone extrapolations of
+    ``delta`` s (0: eq (18) itself; 0.2 s: far beyond any real offset, so every term shows)."""
+    rng = np.random.default_rng(seed)
+    nav = random_nav(rng)
+    omega_b = jnp.asarray(rng.normal(size=3))
+    calib = calibration(config.camera.R_bc @ np.asarray(so3_exp(jnp.asarray(
+        rng.normal(size=3) * 0.1))), config.camera.p_bc * (1 + seed), 0.003)
+
+    def clone_error(dx):
+        q_c_est, p_c_est = _perturbed_clone(nav, omega_b, calib, delta, dx)
+        q_c, p_c = clone_pose(nav, omega_b, calib, delta)
         phi_c = so3_log(quat_to_rot(q_c) @ quat_to_rot(q_c_est).T)
         return jnp.concatenate([phi_c, p_c_est - p_c])
 
-    J = clone_jacobian(q_nb, p_bc)
-    jac = assert_jacobian(J, cam_error, jnp.zeros(15), atol=1e-12)
-    # the sign of the lever-arm term matters: the other sign is caught
+    J = clone_jacobian(nav, omega_b, calib, delta)
+    jac = assert_jacobian(J, clone_error, jnp.zeros(22), atol=1e-11)
+    # the sign of the lever-arm and time-offset terms matters: the other signs are caught
     assert np.abs(J.at[3:6, 0:3].multiply(-1) - jac).max() > 1e-3
+    assert np.abs(J.at[:, 21].multiply(-1) - jac).max() > 1e-3
+    # with delta = 0 it is eq (18): phi_C = phi, dp_C = dp + [(R_nb p_bc) x] phi
+    if delta == 0.0:
+        R_nb = quat_to_rot(nav.q_nb)
+        np.testing.assert_allclose(J[3:6, 0:3], skew(R_nb @ calib.p_bc), atol=1e-15)
+        np.testing.assert_allclose(J[:, 9:12], 0.0, atol=0)
 
 
 def _window(rng, n, spread):

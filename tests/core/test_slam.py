@@ -12,7 +12,7 @@ import pytest
 
 from msckf_jax.core import slam
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot
-from msckf_jax.core.state import CLONE_DIM, IMU_DIM, clone_index
+from msckf_jax.core.state import CLONE_DIM, CORE_DIM, clone_index
 from msckf_jax.core.triangulate import OK, triangulate
 from msckf_jax.core.update import feature_blocks, msckf_update
 from tests.helpers import assert_jacobian, window_state
@@ -159,9 +159,9 @@ def test_reanchor_keeps_the_point_and_its_covariance(config):
     P0, P1 = np.asarray(state.P), np.asarray(out.P)
     cov0, cov1 = D0 @ P0 @ D0.T, D1 @ P1 @ D1.T
     assert np.abs(cov0 - cov1).max() < 1e-9 * np.abs(cov0).max()
-    cross0, cross1 = D0 @ P0[:, :IMU_DIM + CLONE_DIM * N], D1 @ P1[:, :IMU_DIM + CLONE_DIM * N]
+    cross0, cross1 = D0 @ P0[:, :CORE_DIM + CLONE_DIM * N], D1 @ P1[:, :CORE_DIM + CLONE_DIM * N]
     assert np.abs(cross0 - cross1).max() < 1e-9 * np.abs(cross0).max()
-    window = slice(0, IMU_DIM + CLONE_DIM * N)
+    window = slice(0, CORE_DIM + CLONE_DIM * N)
     assert np.abs(P1[window, window] - P0[window, window]).max() < 1e-18
     # a landmark anchored elsewhere is untouched; one whose anchor is the last clone is dropped
     assert np.abs(np.asarray(slam.reanchor(state, 3, fej=False).P) - P0).max() < 1e-18
@@ -169,7 +169,7 @@ def test_reanchor_keeps_the_point_and_its_covariance(config):
         valid=jnp.zeros(N, bool).at[2].set(True)))
     dropped = slam.reanchor(lone, 2, fej=False)
     assert not bool(dropped.landmarks.valid[1])
-    start = IMU_DIM + CLONE_DIM * N + 3  # slot 1
+    start = CORE_DIM + CLONE_DIM * N + 3  # slot 1
     assert not np.any(np.asarray(dropped.P[start:start + 3]))
 
 
@@ -200,7 +200,7 @@ def test_delayed_initialization_equals_joint_kalman_update(config):
     tri = triangulate(xy, obs, c.frame, c.q_nc, c.p_nc, c.valid, fcfg, 10.0 / FOCAL)
     assert int(tri.status) == OK
     b = feature_blocks(tri.p_f_n, xy, obs, c.q_nc, c.p_nc)
-    n0 = IMU_DIM + CLONE_DIM * N
+    n0 = CORE_DIM + CLONE_DIM * N
     H = np.zeros((2 * N, n0 + 3))
     for i in range(N):
         H[2 * i:2 * i + 2, clone_index(i):clone_index(i) + CLONE_DIM] = b.H_c[i]
@@ -326,7 +326,7 @@ def test_initialization_keeps_yaw_unobservable(config, fej):
     base = base._replace(tracks=tab._replace(xy=tab.xy.at[0].set(xy),
                                              obs=tab.obs.at[0].set(jnp.ones(N, bool))))
     yaw = _yaw_direction(base)
-    n0 = IMU_DIM + CLONE_DIM * N
+    n0 = CORE_DIM + CLONE_DIM * N
 
     def landmark_covariance(sigma_yaw):
         P = 1e-5 * np.eye(n0 + 3)

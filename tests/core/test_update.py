@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot
-from msckf_jax.core.state import BA, BG, IMU_DIM, VEL, initial_state, nav_state
+from msckf_jax.core.state import BA, BG, CORE_DIM, IMU_DIM, VEL, initial_state, nav_state
 from msckf_jax.core.update import (
     _information_update,
     _null_space_terms,
@@ -78,14 +78,14 @@ def test_information_update_equals_stacked_qr_kalman_joseph(config):
         xy = p_c[:, :2] / p_c[:, 2:] + rng.normal(size=(N, 2)) * 2e-3
         obs = jnp.asarray(rng.random(N) < 0.8).at[:3].set(True)
         blocks.append(feature_blocks(p_f, jnp.asarray(xy), obs, c.q_nc, c.p_nc))
-    P_cc = state.P[IMU_DIM:, IMU_DIM:]
+    P_cc = state.P[CORE_DIM:, CORE_DIM:]
     terms = [_null_space_terms(b, P_cc, sigma2) for b in blocks]
     A_cc = sum(t[0] for t in terms) / sigma2
     b_c = sum(t[1] for t in terms) / sigma2
     got, _ = _information_update(state, A_cc, b_c)
     # textbook: stack the projected rows over the full state, QR-compress, Kalman, Joseph
     rows = [null_space_rows(b) for b in blocks]
-    H0 = np.vstack([np.hstack([np.zeros((len(r0), IMU_DIM)), H]) for H, r0 in rows])
+    H0 = np.vstack([np.hstack([np.zeros((len(r0), CORE_DIM)), H]) for H, r0 in rows])
     r0 = np.concatenate([r0 for _, r0 in rows])
     Q1, R1 = np.linalg.qr(H0)
     H, r = R1, Q1.T @ r0
