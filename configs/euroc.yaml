@@ -23,18 +23,20 @@ static_init:
   duration_s: 2.0          # s of still data averaged
   max_gyro_std: 0.02       # rad/s, std of 0.1 s means
   max_accel_std: 0.2       # m/s^2, std of 0.1 s means
+dynamic_init:              # --init auto when the IMU is not still at the start
+  window_s: 1.5            # s of frames and IMU solved for gravity and velocity
+  min_features: 15         # features over 3 frames or more in the window
+  min_accel_std: 0.3       # m/s^2, spread of 0.1 s specific-force means needed (excitation)
+  max_gravity_error: 0.1   # relative error of the unconstrained gravity accepted
+  refine_iterations: 10    # Gauss-Newton steps on the reprojection errors after it
+  max_velocity_sigma: 0.15 # m/s, a solution less certain than this is refused
+  max_tilt_sigma_deg: 2.0  # deg, likewise for roll and pitch
+  max_delay_s: 10.0        # s, later windows are tried up to this long after the first frame
 calibration:               # camera-IMU; t_imu = t_cam + time_offset_s
-  extrinsics: false          # estimate camera.T_body_cam online
-  time_offset: false         # estimate time_offset_s online
-  time_offset_s: 0.0         # s (Kalibr: timeshift_cam_imu)
-  sigma_rotation_deg: 1.0    # deg, prior std per axis when estimated
-  sigma_translation_m: 0.02  # m, prior std per axis when estimated
-  sigma_time_offset_s: 0.01  # s, prior std when estimated
-calibration:               # camera-IMU; t_imu = t_cam + time_offset_s
-  extrinsics: false          # estimate camera.T_body_cam online
-  time_offset: false         # estimate time_offset_s online
-  time_offset_s: 0.0         # s (Kalibr: timeshift_cam_imu)
-  sigma_rotation_deg: 1.0    # deg, prior std per axis when estimated
+  extrinsics: false        # estimate camera.T_body_cam online
+  time_offset: false       # estimate time_offset_s online
+  time_offset_s: 0.0       # s (Kalibr: timeshift_cam_imu)
+  sigma_rotation_deg: 1.0  # deg, prior std per axis when estimated
   sigma_translation_m: 0.02  # m, prior std per axis when estimated
   sigma_time_offset_s: 0.01  # s, prior std when estimated
 filter:

@@ -15,13 +15,13 @@ jax.config.update("jax_enable_x64", True)
 __version__ = "0.1.0"
 
 _API = {
-    "msckf_jax.errors": ("InputError", "ConfigError", "NotStillError"),
+    "msckf_jax.errors": ("InputError", "ConfigError", "NotInitializedError", "NotStillError"),
     "msckf_jax.config": ("Config", "NoiseParams", "load_config", "save_config",
                          "default_config_path", "load_kalibr", "config_from_dict",
-                         "config_to_dict"),
+                         "config_to_dict", "with_filter", "with_calibration"),
     "msckf_jax.core.filter": ("Filter", "make_filter"),
     "msckf_jax.core.state": ("FilterState", "NavState", "nav_state", "ImuChunk", "FramePlan",
-                             "FrameReport"),
+                             "FrameReport", "Calibration"),
     "msckf_jax.core.camera": ("Camera", "camera_from_config"),
     "msckf_jax.datasets": ("shipped", "DEMO_TRACKS", "DEMO_GT"),
     "msckf_jax.datasets.tracks": ("TrackSequence", "load_tracks", "write_tracks"),
@@ -29,7 +29,10 @@ _API = {
     "msckf_jax.datasets.euroc": ("EurocSequence",),
     "msckf_jax.datasets.bags": ("BagSequence",),
     "msckf_jax.datasets.tum": ("write_tum",),
-    "msckf_jax.pipeline.initialization": ("static_initialize", "nav_state_at"),
+    "msckf_jax.pipeline.initialization": ("static_initialize", "nav_state_at", "start_state",
+                                          "Start"),
+    "msckf_jax.pipeline.dynamic_init": ("DynamicInit", "dynamic_initialize"),
+    "msckf_jax.pipeline.planning": ("frames_by_index",),
     "msckf_jax.pipeline.online": ("RunResult", "run_frames", "run_tracks"),
     "msckf_jax.pipeline.replay": ("PaddedSequence", "ReplayResult", "prepare", "replay",
                                   "replay_batch", "slice_tracks", "stack"),

@@ -103,6 +103,20 @@ class StaticInitConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class DynamicInitConfig:
+    """Initialization in motion (`msckf_jax.pipeline.dynamic_init`)."""
+
+    window_s: float  # s of frames and IMU the linear solution uses
+    min_features: int  # features tracked over 3 frames or more in the window
+    min_accel_std: float  # m/s^2, smallest spread of the specific force (excitation)
+    max_gravity_error: float  # largest relative error of the unconstrained gravity solved
+    refine_iterations: int  # Gauss-Newton steps on the reprojection errors after it
+    max_velocity_sigma: float  # m/s, largest velocity std of an accepted solution
+    max_tilt_sigma_deg: float  # deg, largest roll/pitch std of an accepted solution
+    max_delay_s: float  # s, windows are tried from the first frame up to this much later
+
+
+@dataclasses.dataclass(frozen=True)
 class CalibrationConfig:
     """Camera-IMU calibration: the clock offset and which parts the filter estimates online.
 
@@ -167,6 +181,7 @@ class Config:
     imu: ImuConfig
     topics: TopicsConfig
     static_init: StaticInitConfig
+    dynamic_init: DynamicInitConfig
     calibration: CalibrationConfig
     filter: FilterConfig
     noise: NoiseParams
@@ -192,6 +207,20 @@ def with_calibration(config: Config, **changes) -> Config:
                                                                        **changes))
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """YAML loader that refuses a key given twice in one mapping (YAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key '{key}' given twice", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
 def _read_yaml(path: Path) -> dict:
     """YAML mapping of a file; tolerates the OpenCV/Kalibr ``%YAML:1.0`` first line."""
     try:
@@ -201,7 +230,7 @@ def _read_yaml(path: Path) -> dict:
     if text.startswith("%YAML:"):
         text = text.split("\n", 1)[1] if "\n" in text else ""
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
     if not isinstance(data, dict):

@@ -9,5 +9,9 @@ class ConfigError(ValueError):
     """A configuration file is malformed; the message names the file and the key."""
 
 
-class NotStillError(ValueError):
+class NotInitializedError(ValueError):
+    """The data offered cannot initialize the filter; the message says why."""
+
+
+class NotStillError(NotInitializedError):
     """The interval offered for static initialization is not still."""

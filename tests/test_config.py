@@ -47,6 +47,11 @@ def test_roundtrip(tmp_path, config):
         (lambda d: d["camera"].update(intrinsics=[1.0, 2.0]), "camera.intrinsics': expected 4"),
         (lambda d: d["camera"].update(distortion_model="fisheye"), "camera.distortion_model"),
         (lambda d: d.update(extra={}), "'extra': unknown key"),
+        (lambda d: d["calibration"].update(time_offset_s=float("nan")),
+         "calibration.time_offset_s must be finite"),
+        (lambda d: d["calibration"].update(sigma_time_offset_s=0.0),
+         "calibration.sigma_time_offset_s must be a positive"),
+        (lambda d: d["dynamic_init"].pop("window_s"), "dynamic_init.window_s': missing"),
     ],
 )
 def test_bad_keys_are_named(tmp_path, config, edit, message):
@@ -66,6 +71,27 @@ def test_unreadable_file_is_named(tmp_path):
     bad.write_text("camera: [unclosed")
     with pytest.raises(ConfigError, match="x.yaml: not valid YAML"):
         load_config(bad)
+
+
+def test_a_key_given_twice_is_named(tmp_path, config):
+    """YAML itself keeps the last of two equal keys silently; the loader names the key and
+    the line instead."""
+    path = tmp_path / "twice.yaml"
+    text = yaml.safe_dump(config_to_dict(config), sort_keys=False)
+    path.write_text(text.replace("filter:\n", "filter:\n  max_clones: 12\n", 1))
+    with pytest.raises(ConfigError, match=r"twice.yaml: not valid YAML.*'max_clones' given twice"):
+        load_config(path)
+
+
+def test_kalibr_time_shift_is_the_time_offset(tmp_path, config):
+    """Kalibr's ``timeshift_cam_imu`` (t_imu = t_cam + shift) becomes
+    ``calibration.time_offset_s``, the same convention."""
+    text = shipped("calib", "kalibr_imucam_chain.yaml").read_text()
+    chain = yaml.safe_load(text.split("\n", 1)[1])  # after the OpenCV "%YAML:1.0" line
+    chain["cam0"]["timeshift_cam_imu"] = 0.0042
+    path = tmp_path / "chain.yaml"
+    path.write_text(yaml.safe_dump(chain))
+    assert load_kalibr(path, base=config).calibration.time_offset_s == 0.0042
 
 
 def test_kalibr_files_load(config):

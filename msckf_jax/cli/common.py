@@ -2,15 +2,15 @@
 
 import sys
 
-from msckf_jax.errors import ConfigError, InputError, NotStillError
+from msckf_jax.errors import ConfigError, InputError, NotInitializedError
 
 
 def guarded(fn) -> int:
-    """``fn()``'s exit code; a `ConfigError`, `InputError` or `NotStillError` printed as one
+    """``fn()``'s exit code; a `ConfigError`, `InputError` or `NotInitializedError` printed as one
     line and 2, Ctrl-C as 130."""
     try:
         return fn()
-    except (ConfigError, InputError, NotStillError) as err:
+    except (ConfigError, InputError, NotInitializedError) as err:
         print(f"msckf-jax: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -18,21 +18,23 @@ def add_parsers(subparsers) -> None:
     """Register ``run``, ``replay`` and ``demo``."""
     r = subparsers.add_parser("run", help="track and filter an ASL folder or a bag online")
     r.add_argument("dataset", help="EuRoC ASL folder, ROS1 .bag file or ROS2 bag folder")
-    _filter_options(r, "ground truth (default: the one inside the ASL folder, if any)", "static")
+    _filter_options(r, "ground truth (default: the one inside the ASL folder, if any)",
+                    "auto: static when the IMU is still at the start, else in motion")
     r.set_defaults(func=_run_run)
     p = subparsers.add_parser("replay", help="run the backend over a feature-track CSV")
     p.add_argument("tracks", help="feature-track CSV (.csv or .csv.gz)")
-    _filter_options(p, "ground truth, EuRoC csv or TUM", "gt")
+    _filter_options(p, "ground truth, EuRoC csv or TUM", "gt with --gt, else auto")
     p.set_defaults(func=_run_replay)
     d = subparsers.add_parser("demo", help="replay the shipped real EuRoC V1_01 tracks")
     d.add_argument("--out", default="out/demo", help="output folder")
     d.set_defaults(func=_run_demo)
 
 
-def _filter_options(parser, gt_help: str, init_default: str) -> None:
+def _filter_options(parser, gt_help: str, init_help: str) -> None:
     parser.add_argument("--config", help="YAML configuration (default: EuRoC)")
     parser.add_argument("--gt", help=gt_help)
-    parser.add_argument("--init", choices=("gt", "static"), default=init_default)
+    parser.add_argument("--init", choices=("gt", "static", "auto"),
+                        help=f"starting state (default: {init_help})")
     parser.add_argument("--out", default="out", help="output folder")
 
 
@@ -55,12 +57,14 @@ def _report(run: Run, out) -> int:
 
 def _run_run(args) -> int:
     return guarded(lambda: _report(
-        run_dataset(args.dataset, args.config, args.gt, args.init, args.out), args.out))
+        run_dataset(args.dataset, args.config, args.gt, args.init or "auto", args.out),
+        args.out))
 
 
 def _run_replay(args) -> int:
     return guarded(lambda: _report(
-        replay_tracks(args.tracks, args.config, args.gt, args.init, args.out), args.out))
+        replay_tracks(args.tracks, args.config, args.gt,
+                      args.init or ("gt" if args.gt else "auto"), args.out), args.out))
 
 
 def _run_demo(args) -> int:

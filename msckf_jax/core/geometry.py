@@ -141,3 +141,14 @@ def rot_to_quat(R_ab):
 def so3_log(R_ab):
     """Rotation vector (rad) of a rotation matrix."""
     return rotvec_from_quat(rot_to_quat(R_ab))
+
+
+def level_rotation(f_b):
+    """``R_nb`` (ZYX Euler, yaw 0) of a body whose accelerometer reads ``f_b`` at rest, i.e.
+    that maps the body-frame direction ``f_b`` onto n's z axis (up)."""
+    fx, fy, fz = (jnp.asarray(f_b, dtype=jnp.float64)[i] for i in range(3))
+    roll, pitch = jnp.arctan2(fy, fz), jnp.arctan2(-fx, jnp.hypot(fy, fz))
+    cr, sr, cp, sp = jnp.cos(roll), jnp.sin(roll), jnp.cos(pitch), jnp.sin(pitch)
+    R_y = jnp.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    R_x = jnp.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return R_y @ R_x

@@ -1,5 +1,7 @@
-"""The filter's starting state: from ground truth (`nav_state_at`), or static initialization
-(attitude and gyro drift from a still IMU interval, `static_initialize`); `start_state` picks.
+"""The filter's starting state: from ground truth (`nav_state_at`), static initialization
+(attitude and gyro drift from a still IMU interval, `static_initialize`), or in motion
+(`msckf_jax.pipeline.dynamic_init`); `start_state` picks, ``auto`` static when the IMU is still
+at the start and dynamic otherwise.
 
 At rest the accelerometer measures ``f_b = R_nb^T [0, 0, g]``, so its mean gives roll and pitch
 (yaw is unobservable and set to 0); the mean rate is the gyro drift. Stillness is judged on the
@@ -7,32 +9,19 @@ spread of 0.1 s means, so that rotor or engine vibration (high frequency, zero m
 vehicle standing still does not count as motion.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 
 from msckf_jax.config import Config
-from msckf_jax.core.geometry import rot_to_quat
+from msckf_jax.core.geometry import level_rotation, rot_to_quat
 from msckf_jax.core.state import NavState, nav_state
 from msckf_jax.datasets.groundtruth import GroundTruth
 from msckf_jax.datasets.sequence import ImuSamples
-from msckf_jax.errors import InputError, NotStillError
+from msckf_jax.errors import InputError, NotInitializedError, NotStillError
+from msckf_jax.pipeline.dynamic_init import DynamicInit, dynamic_initialize
 
 STILLNESS_BLOCK_S = 0.1
-
-
-def roll_pitch_from_specific_force(f_b) -> tuple[float, float]:
-    """Roll and pitch (rad, ZYX convention) of a body whose accelerometer reads ``f_b`` at rest."""
-    fx, fy, fz = np.asarray(f_b, dtype=float)
-    return float(np.arctan2(fy, fz)), float(np.arctan2(-fx, np.hypot(fy, fz)))
-
-
-def rotation_from_euler(roll, pitch, yaw) -> np.ndarray:
-    """``R_nb = Rz(yaw) Ry(pitch) Rx(roll)`` (rad)."""
-    cr, sr, cp, sp, cy, sy = (np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch),
-                              np.cos(yaw), np.sin(yaw))
-    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
 
 
 def static_initialize(imu_t, gyro_b, accel_b, t_end: float, init_config) -> NavState:
@@ -59,8 +48,7 @@ def static_initialize(imu_t, gyro_b, accel_b, t_end: float, init_config) -> NavS
             f"[{t_end - init_config.duration_s:.3f}, {t_end:.3f}] s "
             f"(gyro std {gyro_std:.4f} rad/s, limit {init_config.max_gyro_std}; "
             f"accel std {accel_std:.4f} m/s^2, limit {init_config.max_accel_std})")
-    roll, pitch = roll_pitch_from_specific_force(accel.mean(axis=0))
-    q_nb = np.asarray(rot_to_quat(rotation_from_euler(roll, pitch, 0.0)))
+    q_nb = np.asarray(rot_to_quat(level_rotation(accel.mean(axis=0))))
     return nav_state(t_end, q_nb, np.zeros(3), np.zeros(3), gyro.mean(axis=0), np.zeros(3))
 
 
@@ -75,14 +63,63 @@ def nav_state_at(gt: GroundTruth, t: float, source="ground truth") -> NavState:
     return nav_state(gt.t[i], gt.q_nb[i], gt.v_n[i], gt.p_n[i], gt.bg_b[i], gt.ba_b[i])
 
 
+class Start(NamedTuple):
+    """The filter's starting state and how it was found."""
+
+    nav: NavState
+    method: str  # "gt", "static" or "dynamic"
+    sigma: dict = {}  # noise.init_sigma_* name -> std the start needs at least (dynamic)
+
+    def noise(self, noise):
+        """``noise`` with each initial sigma raised to what the start needs."""
+        return noise._replace(**{k: max(getattr(noise, k), v) for k, v in self.sigma.items()})
+
+
 def start_state(init: str, imu: ImuSamples, t_first: float, gt: GroundTruth | None,
-                gt_source, config: Config) -> NavState:
+                gt_source, config: Config, features=None, frame_t=None) -> Start:
     """The initial navigation state for ``init``: ``"gt"``, the ground truth at the first frame
     time ``t_first`` (s); ``"static"``, static initialization over the configured interval
-    after it."""
+    after it; ``"auto"``, static where the IMU is still there, else `dynamic_start` (which
+    needs ``features(k) -> (ids, xy)`` of the frames at ``frame_t``, IMU clock)."""
     if init == "gt":
         if gt is None:
             raise InputError("--init gt needs ground truth (--gt, or one inside the dataset)")
-        return nav_state_at(gt, t_first, gt_source)
-    return static_initialize(imu.t, imu.gyro_b, imu.accel_b,
-                             t_first + config.static_init.duration_s, config.static_init)
+        return Start(nav_state_at(gt, t_first, gt_source), "gt")
+    if init not in ("static", "auto"):
+        raise ValueError(f"start_state: unknown init {init!r}")
+    try:
+        return Start(static_initialize(imu.t, imu.gyro_b, imu.accel_b,
+                                       t_first + config.static_init.duration_s,
+                                       config.static_init), "static")
+    except NotStillError as still_error:
+        if init == "static" or features is None:
+            raise
+        try:
+            found = dynamic_start(features, frame_t, t_first, imu, config)
+            return Start(found.nav, "dynamic", found.sigma)
+        except NotInitializedError as err:
+            raise NotInitializedError(f"--init auto: {still_error}; and {err}") from None
+
+
+def dynamic_start(features, frame_t, t_first: float, imu: ImuSamples,
+                  config: Config) -> DynamicInit:
+    """`dynamic_initialize` over the first window of ``dynamic_init.window_s`` from the frame
+    at ``t_first`` that initializes, trying windows half a window apart up to
+    ``dynamic_init.max_delay_s`` later; `NotInitializedError` with the last window's reason
+    when none does."""
+    dcfg = config.dynamic_init
+    frame_t = np.asarray(frame_t, dtype=np.float64)
+    k0 = int(np.searchsorted(frame_t, t_first - 1e-9))
+    error = NotInitializedError(f"dynamic initialization: no frame window after t = "
+                                f"{t_first:.3f} s")
+    while k0 < len(frame_t) and frame_t[k0] <= t_first + dcfg.max_delay_s + 1e-9:
+        k1 = int(np.searchsorted(frame_t, frame_t[k0] + dcfg.window_s + 1e-9))
+        if k1 - k0 < 3 or frame_t[k1 - 1] > imu.t[-1]:
+            break
+        try:
+            return dynamic_initialize([features(k) for k in range(k0, k1)], frame_t[k0:k1],
+                                      imu, config)
+        except NotInitializedError as err:
+            error = err
+        k0 = max(k0 + 1, int(np.searchsorted(frame_t, frame_t[k0] + 0.5 * dcfg.window_s - 1e-9)))
+    raise error

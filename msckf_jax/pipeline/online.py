@@ -214,8 +214,28 @@ def camera_rotation_since_last_clone(state: FilterState, R_bc, p_bc):
     return quat_to_rot(q_nc).T @ quat_to_rot(clones.q_nc[last]), jnp.any(clones.valid)
 
 
+class Lookahead:
+    """``observe(k, state)`` that can also be asked for frames before the filter runs
+    (``ahead(k)``, with ``state`` None): those are kept and served again, in order, when the
+    filter reaches them, so a frontend that reads its images once sees each frame once."""
+
+    def __init__(self, observe):
+        self.observe, self.cache = observe, {}
+
+    def ahead(self, k: int):
+        if k not in self.cache:
+            self.cache[k] = self.observe(k, None)
+        return self.cache[k]
+
+    def __call__(self, k: int, state: FilterState):
+        if k in self.cache:
+            return self.cache.pop(k)
+        return self.observe(k, state)
+
+
 class OnlineFrontend:
-    """``observe(k, state)`` for `run_frames` over a `Sequence`'s images."""
+    """``observe(k, state)`` for `run_frames` over a `Sequence`'s images (``state`` None:
+    tracked without the filter's predicted rotation)."""
 
     def __init__(self, sequence: Sequence, config: Config, tracker: TrackerConfig | None = None):
         self.frames = iter(sequence.frames())
@@ -247,6 +267,9 @@ class OnlineFrontend:
         start = time.perf_counter()
         if self.track_state is None:
             self.track_state, tracks = initial_state(self.tracker, self.cam, image)
+        elif state is None:  # before the filter runs (dynamic initialization): no prediction
+            self.track_state, tracks = track_frame(self.tracker, self.cam, self.track_state,
+                                                   image, None)
         else:
             R_cp, has_clone = jax.device_get(
                 camera_rotation_since_last_clone(state, self.R_bc, self.p_bc))

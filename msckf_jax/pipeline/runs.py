@@ -28,7 +28,13 @@ from msckf_jax.datasets.tum import TumWriter
 from msckf_jax.errors import InputError
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import start_state
-from msckf_jax.pipeline.online import OnlineFrontend, RunResult, run_frames, warn_stderr
+from msckf_jax.pipeline.online import (
+    Lookahead,
+    OnlineFrontend,
+    RunResult,
+    run_frames,
+    warn_stderr,
+)
 from msckf_jax.pipeline.planning import frames_by_index, imu_frame_times
 
 
@@ -94,7 +100,10 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
     if first > 0:
         warn_stderr(f"{source}: {first} frames before the first IMU sample "
                     f"(t = {imu.t[0]:.3f} s) skipped")
-    nav0 = start_state(init, imu, float(frame_t[first]), gt, gt_source, config)
+    observe = Lookahead(observe)
+    start = start_state(init, imu, float(frame_t[first]), gt, gt_source, config,
+                        observe.ahead, frame_t)
+    nav0 = start.nav
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n_frames = int(np.sum(frame_t >= float(nav0.t) - 1e-9))
@@ -109,7 +118,8 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
                 bar.set_postfix(realtime=f"{(t - float(nav0.t)) / elapsed:.1f}x")
 
         try:
-            result = run_frames(frame_t, imu, observe, config, nav0, progress=progress)
+            result = run_frames(frame_t, imu, observe, config, nav0, start.noise(config.noise),
+                                progress=progress)
         finally:
             writer.close()
     r = result.reports
@@ -132,6 +142,8 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
         "mean_nis_per_dof": float(r.nis.sum() / max(int(r.dof.sum()), 1)),
         "mean_nis_per_dof_triangulated": float(r.nis_all.sum() / max(int(r.dof_all.sum()), 1)),
         "init": init,
+        "init_method": start.method,
+        "init_delay_s": round(float(nav0.t) - float(frame_t[first]), 3),
     }
     if gt is not None:
         metrics["ate_rmse_m"] = round(ate_rmse(poses(result.t, result.p_n, result.q_nb), gt), 4)
@@ -163,7 +175,7 @@ def write_metrics(run: Run, out_dir) -> Run:
     return run
 
 
-def replay_tracks(tracks_path, config_path=None, gt_path=None, init="gt", out_dir="out",
+def replay_tracks(tracks_path, config_path=None, gt_path=None, init="auto", out_dir="out",
                   show_progress=True) -> Run:
     """The backend over a feature-track file; writes trajectory.txt, metrics.json."""
     config = load_config(config_path or default_config_path())
@@ -184,7 +196,7 @@ def open_sequence(path, config: Config) -> Sequence:
     return EurocSequence(path)
 
 
-def run_dataset(dataset, config_path=None, gt_path=None, init="static", out_dir="out",
+def run_dataset(dataset, config_path=None, gt_path=None, init="auto", out_dir="out",
                 show_progress=True) -> Run:
     """Frontend and backend online over an ASL folder or a bag; writes trajectory.txt and
     metrics.json (with the time split between reading, frontend and backend)."""

@@ -188,7 +188,7 @@ def tune_tracks(tracks_path, loss_kind: str, gt_path=None, config_path=None, ste
         raise InputError("--loss ate needs ground truth (--gt)")
     init = "gt" if gt is not None else "static"
     nav0 = start_state(init, imu, float(imu_frame_times(tracks.frame_t, config)[0]), gt,
-                       gt_path, config)
+                       gt_path, config).nav
     data = loss_data(prepare(tracks, config, nav0), nav0, gt)
     result = tune(loss_function(loss_kind, config), data, config.noise, steps, learning_rate,
                   progress=progress)

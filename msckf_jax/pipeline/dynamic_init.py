@@ -1,0 +1,313 @@
+"""Dynamic initialization: the starting state of a recording that begins in motion, from the
+first second or two of IMU and feature tracks (closed-form linear visual-inertial solution).
+
+With the body frame at the window's first frame (b0) as reference and the biases taken as
+zero, the gyro gives each frame's rotation ``R_k`` (b_k -> b0) and the accelerometer the
+preintegrated ``dv_k``, ``dp_k``; the body position is then linear in the unknown initial
+velocity ``v0`` and gravity ``g`` (both in b0): ``p_k = v0 t_k + g t_k^2 / 2 + dp_k``. Each
+observation ``(x, y)`` of a feature at ``p_f`` (in b0) in camera ``k`` gives two equations
+linear in ``(p_f, v0, g)``: ``X - x Z = 0`` and ``Y - y Z = 0`` with
+``[X, Y, Z] = R_ck^T (p_f - p_k - R_k p_bc)``, ``R_ck = R_k R_bc``. The points are eliminated
+per feature (Schur complement), leaving 6 unknowns; ``|g|`` is constrained to the configured
+gravity by a Lagrange multiplier (a trust-region subproblem, solved by bisection). This is the
+linear system of OpenVINS's dynamic initializer (after Dong-Si and Mourikis, and Martinelli's
+closed form) without its nonlinear refinement.
+
+Roll and pitch come from ``g``; yaw and position are set to 0; the velocity is ``R_nb0 v0``.
+The window is refused, with the reason, when the motion cannot initialize: too few tracked
+features, too little acceleration (the scale and gravity separate only through it), or a
+solution whose unconstrained gravity is far from the configured one.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+
+from msckf_jax.config import Config
+from msckf_jax.core.geometry import level_rotation, rot_to_quat
+from msckf_jax.core.state import NavState, nav_state
+from msckf_jax.datasets.sequence import ImuSamples
+from msckf_jax.errors import NotInitializedError
+from msckf_jax.pipeline.planning import imu_chunks
+
+
+class DynamicInit(NamedTuple):
+    """The outcome of a dynamic initialization."""
+
+    nav: NavState  # at the window's first frame
+    features: int  # features used (seen in at least 3 frames)
+    accel_std: float  # m/s^2, spread of the specific force over the window (`excitation`)
+    gravity_error: float  # relative: | |g unconstrained| / gravity - 1 | of the linear solution
+    reprojection_px: float  # RMS reprojection error after the refinement
+    sigma: dict  # ``noise.init_sigma_*`` name -> the solution's std (from its information)
+
+
+def excitation(imu: ImuSamples, t0: float, t1: float, block_s: float = 0.1) -> float:
+    """Spread (m/s^2, norm of the per-axis std) of the 0.1 s means of the specific force in
+    ``[t0, t1]`` (s): motion, with rotor or engine vibration (zero mean, fast) averaged out."""
+    sel = (imu.t >= t0) & (imu.t <= t1)
+    block = np.floor((imu.t[sel] - t0) / block_s).astype(int)
+    counts = np.bincount(block)
+    means = np.stack([np.bincount(block, imu.accel_b[sel][:, j]) for j in range(3)], 1)
+    means = means[counts > 0] / counts[counts > 0, None]
+    return float(np.linalg.norm(means.std(axis=0))) if len(means) > 1 else 0.0
+
+
+def preintegrate(imu: ImuSamples, t_frames, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)):
+    """``R_k`` (b_k -> b0), ``dv_k`` (m/s) and ``dp_k`` (m) in b0 at each of ``t_frames`` (s)
+    from the first, with the gyro drift ``bg_b`` and accel bias ``ba_b`` taken out, gravity
+    excluded (midpoint intervals of `imu_chunks`)."""
+    R, dv, dp = np.eye(3), np.zeros(3), np.zeros(3)
+    out_R, out_v, out_p = [R], [dv], [dp]
+    for t0, t1 in zip(t_frames[:-1], t_frames[1:]):
+        lo = max(int(np.searchsorted(imu.t, t0)) - 1, 0)
+        hi = int(np.searchsorted(imu.t, t1)) + 1
+        (chunk,) = imu_chunks(imu.t[lo:hi], imu.gyro_b[lo:hi], imu.accel_b[lo:hi], t0, t1,
+                              capacity=hi - lo + 2)
+        for dt, w, f in zip(*(np.asarray(x) for x in chunk)):
+            if dt <= 0:
+                continue
+            w, f = w - np.asarray(bg_b), f - np.asarray(ba_b)
+            R_half = R @ exp_np(0.5 * w * dt)
+            a = R_half @ f
+            dp = dp + dv * dt + 0.5 * a * dt**2
+            dv = dv + a * dt
+            R = R @ exp_np(w * dt)
+        out_R.append(R)
+        out_v.append(dv)
+        out_p.append(dp)
+    return np.asarray(out_R), np.asarray(out_v), np.asarray(out_p)
+
+
+def bias_jacobians(imu: ImuSamples, t_frames, eps: float = 1e-6):
+    """Sensitivities of the preintegration at each frame to the biases (finite differences,
+    at zero bias): ``Theta`` (K, 3, 3) with ``R_k(bg) ~= R_k exp([Theta_k bg x])``, ``Pg``,
+    ``Pa`` (K, 3, 3) with ``dp_k(bg, ba) ~= dp_k + Pg_k bg + Pa_k ba``."""
+    R0, _, p0 = preintegrate(imu, t_frames)
+    Theta, Pg, Pa = (np.zeros((len(t_frames), 3, 3)) for _ in range(3))
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = eps
+        R1, _, p1 = preintegrate(imu, t_frames, bg_b=e)
+        Theta[:, :, j] = [_small_log(R) / eps for R in np.einsum("kji,kjl->kil", R0, R1)]
+        Pg[:, :, j] = (p1 - p0) / eps
+        Pa[:, :, j] = (preintegrate(imu, t_frames, ba_b=e)[2] - p0) / eps
+    return Theta, Pg, Pa
+
+
+def _feature_equations(obs, t_rel, R_k, dp_k, R_bc, p_bc):
+    """``A p_f + B y = c``: the two equations of each observation in ``obs`` (list of (frame
+    index, xy))."""
+    A, B, c = [], [], []
+    for k, (x, y) in obs:
+        N = np.array([[1.0, 0.0, -x], [0.0, 1.0, -y]]) @ (R_k[k] @ R_bc).T
+        A.append(N)
+        B.append(-N @ np.hstack([t_rel[k] * np.eye(3), 0.5 * t_rel[k] ** 2 * np.eye(3)]))
+        c.append(N @ (dp_k[k] + R_k[k] @ p_bc))
+    return np.vstack(A), np.vstack(B), np.concatenate(c)
+
+
+def _reduced_system(tracks: dict, t_rel, R_k, dp_k, R_bc, p_bc):
+    """The linear normal equations ``M y = m`` in ``y = [v0, g]`` with every feature
+    eliminated, and each feature's point as a function of ``y``: ``p_f = P_f (c_f - B_f y)``;
+    ``tracks``: feature id -> list of (frame index, xy) with 3 observations or more."""
+    M, m, points = np.zeros((6, 6)), np.zeros(6), {}
+    for i, obs in tracks.items():
+        A, B, c = _feature_equations(obs, t_rel, R_k, dp_k, R_bc, p_bc)
+        A_pinv = np.linalg.pinv(A)
+        proj = np.eye(len(c)) - A @ A_pinv  # the residual space of the point
+        M += B.T @ proj @ B
+        m += B.T @ proj @ c
+        points[i] = (A_pinv, B, c)
+    return M, m, points
+
+
+class Preintegrated(NamedTuple):
+    """The window's IMU, preintegrated at zero bias, with its bias sensitivities."""
+
+    t_rel: np.ndarray  # (K,) s since the first frame
+    R_k: np.ndarray  # (K, 3, 3) b_k -> b0
+    dp_k: np.ndarray  # (K, 3) m
+    Theta: np.ndarray  # (K, 3, 3) rotation per gyro drift (`bias_jacobians`)
+    Pg: np.ndarray  # (K, 3, 3) position per gyro drift
+    Pa: np.ndarray  # (K, 3, 3) position per accel bias
+
+
+def _refine(tracks: dict, p_f: dict, y, pre: Preintegrated, R_bc, p_bc, gravity: float,
+            sigma: float, prior_sigma, iterations: int):
+    """Gauss-Newton on the reprojection errors (normalized image units, std ``sigma``) of every
+    observation over ``y = [v0, g, bg, ba]`` (``|g|`` kept at ``gravity`` on its tangent
+    plane; the biases with a zero-mean prior of std ``prior_sigma`` (2,)) and the points, each
+    point eliminated per feature (Schur complement); Huber weights past 2 sigma. Returns (y,
+    points, RMS reprojection error); a point that falls behind a camera is dropped."""
+    y, p_f, rms = y.copy(), dict(p_f), np.inf
+    eye = np.eye(3)
+    prior = np.diag(np.repeat(1.0 / np.asarray(prior_sigma) ** 2, 3))
+    for _ in range(iterations):
+        basis = np.zeros((12, 11))
+        basis[:3, :3], basis[6:, 5:] = eye, np.eye(6)
+        basis[3:6, 3:5] = np.linalg.svd(y[None, 3:6])[2][1:].T  # tangent of |g| = gravity
+        S = basis[6:].T @ prior @ basis[6:]
+        b = -basis[6:].T @ prior @ y[6:]
+        parts, sq, n = {}, 0.0, 0
+        for i, obs in tracks.items():
+            J_f, J_y, r = [], [], []
+            for k, xy in obs:
+                t = pre.t_rel[k]
+                R_k = pre.R_k[k] @ exp_np(pre.Theta[k] @ y[6:9])
+                p_k = y[:3] * t + 0.5 * y[3:6] * t**2 + pre.dp_k[k] + pre.Pg[k] @ y[6:9] \
+                    + pre.Pa[k] @ y[9:12]
+                u = R_k.T @ (p_f[i] - p_k)
+                X, Y, Z = R_bc.T @ (u - p_bc)
+                if Z < 0.05:
+                    break
+                D = np.array([[1.0, 0.0, -X / Z], [0.0, 1.0, -Y / Z]]) / (Z * sigma) @ R_bc.T
+                J_f.append(D @ R_k.T)
+                J_y.append(D @ np.hstack([-R_k.T * t, -R_k.T * (0.5 * t**2),
+                                          skew_np(u) @ pre.Theta[k] - R_k.T @ pre.Pg[k],
+                                          -R_k.T @ pre.Pa[k]]))
+                r.append((np.asarray(xy) - [X / Z, Y / Z]) / sigma)
+            else:
+                J_f, J_y, r = np.vstack(J_f), np.vstack(J_y) @ basis, np.concatenate(r)
+                e = np.linalg.norm(r.reshape(-1, 2), axis=1)
+                w = np.repeat(np.where(e <= 2.0, 1.0, 2.0 / np.maximum(e, 1e-300)), 2)
+                # pinv: a point seen without parallax leaves its depth free, not singular
+                H_ff_inv = np.linalg.pinv(J_f.T @ (w[:, None] * J_f), hermitian=True)
+                H_fy = J_f.T @ (w[:, None] * J_y)
+                g_f = J_f.T @ (w * r)
+                S += J_y.T @ (w[:, None] * J_y) - H_fy.T @ H_ff_inv @ H_fy
+                b += J_y.T @ (w * r) - H_fy.T @ H_ff_inv @ g_f
+                parts[i] = (H_ff_inv, H_fy, g_f)
+                sq, n = sq + float(r @ r), n + len(r)
+                continue
+            p_f.pop(i)
+        tracks = {i: tracks[i] for i in p_f}
+        rms = sigma * np.sqrt(sq / max(n, 1))
+        step = np.linalg.lstsq(S, b, rcond=None)[0]
+        for i, (H_ff_inv, H_fy, g_f) in parts.items():
+            p_f[i] = p_f[i] + H_ff_inv @ (g_f - H_fy @ step)
+        y = y + basis @ step
+        y[3:6] *= gravity / np.linalg.norm(y[3:6])
+    return y, p_f, rms, S
+
+
+def skew_np(v) -> np.ndarray:
+    """``[v x]`` of a 3-vector (numpy)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _small_log(R) -> np.ndarray:
+    """Rotation vector of a rotation matrix near the identity (rad; first order)."""
+    return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+
+
+def exp_np(phi) -> np.ndarray:
+    """Rotation matrix of a rotation vector (rad), numpy (host-side loops: no JAX dispatch)."""
+    theta = float(np.linalg.norm(phi))
+    K = skew_np(phi)
+    if theta < 1e-8:
+        return np.eye(3) + K + 0.5 * K @ K
+    return (np.eye(3) + np.sin(theta) / theta * K
+            + (1.0 - np.cos(theta)) / theta**2 * K @ K)
+
+
+def gravity_on_sphere(A, a, gravity: float) -> np.ndarray:
+    """``g`` minimizing ``g^T A g - 2 a^T g`` subject to ``|g| = gravity`` (``A`` symmetric):
+    ``(A - lam I) g = a`` with the multiplier ``lam`` below A's smallest eigenvalue that puts
+    ``g`` on the sphere."""
+    d, Q = np.linalg.eigh(A)
+    a_q = Q.T @ a
+
+    def norm(lam):
+        return np.linalg.norm(a_q / (d - lam))
+
+    if np.abs(a_q[0]) < 1e-12 * max(np.abs(a_q).max(), 1e-300):  # the "hard case"
+        g_q = np.zeros(3)
+        g_q[1:] = a_q[1:] / (d[1:] - d[0])
+        g_q[0] = np.sqrt(max(gravity**2 - g_q[1:] @ g_q[1:], 0.0))
+        return Q @ g_q
+    hi = d[0] - 1e-12 * max(abs(d[0]), 1.0)
+    step = max(abs(d[0]), 1.0)
+    lo = hi - step
+    while norm(lo) > gravity:
+        step *= 2.0
+        lo = hi - step
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if norm(mid) < gravity else (lo, mid)
+    return Q @ (a_q / (d - 0.5 * (lo + hi)))
+
+
+def dynamic_initialize(frames, t_frames, imu: ImuSamples, config: Config) -> DynamicInit:
+    """Initial state at ``t_frames[0]`` (s, IMU clock) from the frames of the window:
+    ``frames[k] = (ids, xy)`` (undistorted normalized coordinates) at ``t_frames[k]``.
+
+    Raises `NotInitializedError`, saying why, when the window cannot initialize."""
+    dcfg = config.dynamic_init
+    t_frames = np.asarray(t_frames, dtype=np.float64)
+    span = f"[{t_frames[0]:.3f}, {t_frames[-1]:.3f}] s"
+    if t_frames[0] < imu.t[0] or t_frames[-1] > imu.t[-1]:
+        raise NotInitializedError(f"dynamic initialization: the IMU does not cover {span}")
+    accel_std = excitation(imu, t_frames[0], t_frames[-1])
+    tracks: dict = {}
+    for k, (ids, xy) in enumerate(frames):
+        for i, p in zip(np.asarray(ids), np.asarray(xy).reshape(-1, 2)):
+            tracks.setdefault(int(i), []).append((k, p))
+    R_k, _, dp_k = preintegrate(imu, t_frames)
+    t_rel = t_frames - t_frames[0]
+    gravity = config.imu.gravity
+    tracks = {i: obs for i, obs in tracks.items() if len(obs) >= 3}
+    if len(tracks) < dcfg.min_features:
+        raise NotInitializedError(
+            f"dynamic initialization: {len(tracks)} features tracked over 3 frames or more in "
+            f"{span}, dynamic_init.min_features = {dcfg.min_features} needed")
+    if accel_std < dcfg.min_accel_std:
+        raise NotInitializedError(
+            f"dynamic initialization: too little excitation in {span}: specific-force spread "
+            f"{accel_std:.3f} m/s^2 below dynamic_init.min_accel_std = {dcfg.min_accel_std}")
+    R_bc, p_bc = config.camera.R_bc, config.camera.p_bc
+    M, m, points = _reduced_system(tracks, t_rel, R_k, dp_k, R_bc, p_bc)
+    g_free = np.linalg.lstsq(M, m, rcond=None)[0][3:]
+    gravity_error = abs(float(np.linalg.norm(g_free)) / gravity - 1.0)
+    if gravity_error > dcfg.max_gravity_error:
+        raise NotInitializedError(
+            f"dynamic initialization: the tracks and the IMU disagree in {span}: gravity "
+            f"solved as {np.linalg.norm(g_free):.2f} m/s^2 against {gravity} (more than "
+            f"dynamic_init.max_gravity_error = {dcfg.max_gravity_error} off)")
+    M_vv_inv = np.linalg.pinv(M[:3, :3], hermitian=True)
+    A = M[3:, 3:] - M[3:, :3] @ M_vv_inv @ M[:3, 3:]
+    a = m[3:] - M[3:, :3] @ M_vv_inv @ m[:3]
+    g_b0 = gravity_on_sphere(0.5 * (A + A.T), a, gravity)
+    y = np.concatenate([M_vv_inv @ (m[:3] - M[:3, 3:] @ g_b0), g_b0])
+    p_f = {i: A_pinv @ (c - B @ y) for i, (A_pinv, B, c) in points.items()}
+    focal = 0.5 * sum(config.camera.intrinsics[:2])
+    pre = Preintegrated(t_rel, R_k, dp_k, *bias_jacobians(imu, t_frames))
+    noise = config.noise
+    y, p_f, rms, info = _refine(tracks, p_f, np.concatenate([y, np.zeros(6)]), pre, R_bc, p_bc,
+                          gravity, noise.pixel_noise / focal,
+                          (noise.init_sigma_gyro_drift, noise.init_sigma_accel_bias),
+                          dcfg.refine_iterations)
+    if len(p_f) < max(dcfg.min_features, 0.8 * len(tracks)):
+        raise NotInitializedError(
+            f"dynamic initialization: the solution in {span} puts {len(tracks) - len(p_f)} of "
+            f"{len(tracks)} features behind the cameras (at most 20 % may be)")
+    cov = np.linalg.pinv(info, hermitian=True)
+    sigma = {"init_sigma_velocity": np.sqrt(np.max(np.diag(cov)[0:3])),
+             "init_sigma_attitude": np.sqrt(np.max(np.diag(cov)[3:5])) / gravity,
+             "init_sigma_gyro_drift": np.sqrt(np.max(np.diag(cov)[5:8])),
+             "init_sigma_accel_bias": np.sqrt(np.max(np.diag(cov)[8:11]))}
+    sigma = {k: float(v) for k, v in sigma.items()}
+    if (sigma["init_sigma_velocity"] > dcfg.max_velocity_sigma
+            or np.degrees(sigma["init_sigma_attitude"]) > dcfg.max_tilt_sigma_deg):
+        raise NotInitializedError(
+            f"dynamic initialization: the motion in {span} does not determine the start: "
+            f"velocity std {sigma['init_sigma_velocity']:.3f} m/s (dynamic_init."
+            f"max_velocity_sigma = {dcfg.max_velocity_sigma}), tilt std "
+            f"{np.degrees(sigma['init_sigma_attitude']):.2f} deg (dynamic_init."
+            f"max_tilt_sigma_deg = {dcfg.max_tilt_sigma_deg})")
+    v0_b0, g_b0, bg_b, ba_b = y[:3], y[3:6], y[6:9], y[9:12]
+    R_nb0 = np.asarray(level_rotation(-g_b0))
+    nav = nav_state(t_frames[0], np.asarray(rot_to_quat(R_nb0)), R_nb0 @ v0_b0, np.zeros(3),
+                    bg_b, ba_b)
+    return DynamicInit(nav, len(p_f), accel_std, gravity_error, rms * focal, sigma)
+
