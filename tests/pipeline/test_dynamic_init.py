@@ -110,3 +110,21 @@ def test_still_window_has_no_excitation(config):
     sim = sequence.simulate(traj, config, seed=1, prior_biases=True)
     with pytest.raises(NotInitializedError, match="dynamic_init.min_accel_std"):
         dynamic_initialize(*_window(sim, config), config)
+
+
+def test_still_start_through_auto_is_the_static_start(config):
+    """A recording that starts still (3 s at rest): ``--init auto`` takes the static
+    initialization, the very state ``--init static`` gives, so the two runs are the same.
+    (With rotor-like vibration of 0.8 m/s^2 per sample the 0.1 s means spread 0.39 m/s^2, over
+    ``static_init.max_accel_std``: then ``static`` refuses and ``auto`` initializes in
+    motion once the flight starts.)"""
+    traj = trajectory.still_start(8.0, R_bc=config.camera.R_bc)
+    sim = sequence.simulate(traj, config, seed=2, prior_biases=True)
+    tracks = sequence.track_sequence(sim)
+    frames = frames_by_index(tracks)
+    args = (tracks.imu(), float(tracks.frame_t[0]), None, None, config, lambda k: frames[k],
+            tracks.frame_t)
+    auto, static = start_state("auto", *args), start_state("static", *args)
+    assert auto.method == static.method == "static" and auto.sigma == {}
+    for a, b in zip(auto.nav, static.nav):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
