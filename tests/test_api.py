@@ -29,7 +29,7 @@ def test_the_jitted_core_loads_without_opencv_bags_plots_or_evo():
 
 
 def test_notebooks_use_the_public_api_not_the_command_line_or_pipeline_modules():
-    assert len(NOTEBOOKS) == 5
+    assert len(NOTEBOOKS) == 6
     for path in NOTEBOOKS:
         code = "\n".join("".join(c["source"]) for c in json.loads(path.read_text())["cells"]
                          if c["cell_type"] == "code")

@@ -11,12 +11,18 @@ linear in ``(p_f, v0, g)``: ``X - x Z = 0`` and ``Y - y Z = 0`` with
 per feature (Schur complement), leaving 6 unknowns; ``|g|`` is constrained to the configured
 gravity by a Lagrange multiplier (a trust-region subproblem, solved by bisection). This is the
 linear system of OpenVINS's dynamic initializer (after Dong-Si and Mourikis, and Martinelli's
-closed form) without its nonlinear refinement.
+closed form). Alone it is biased by pixel noise (the noise multiplies the unknowns: 1 px gave
+1 m/s of velocity error on a simulated flight), so it only starts a Gauss-Newton refinement of
+the reprojection errors over the points, ``v0``, ``g`` and both biases (priors from the
+config's initial sigmas), whose information also gives the start's uncertainty.
 
 Roll and pitch come from ``g``; yaw and position are set to 0; the velocity is ``R_nb0 v0``.
 The window is refused, with the reason, when the motion cannot initialize: too few tracked
-features, too little acceleration (the scale and gravity separate only through it), or a
-solution whose unconstrained gravity is far from the configured one.
+features, too little acceleration (the scale and gravity separate only through it), a linear
+solution whose unconstrained gravity is far from the configured one, a refined one that puts
+over 20 % of the points behind the cameras, or one less certain than
+``dynamic_init.max_velocity_sigma`` / ``max_tilt_sigma_deg`` (a slow circle, nearly constant
+acceleration, is the case built to break it).
 """
 
 from typing import NamedTuple

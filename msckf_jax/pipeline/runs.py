@@ -4,7 +4,7 @@ folder or a bag, frontend and backend in step) or over pre-tracked features (`re
 Each writes ``DIR/trajectory.txt`` (TUM, flushed frame by frame, so it survives an error or
 Ctrl-C), ``DIR/metrics.json`` and ``DIR/calibration.yaml``, and returns a `Run` (the metrics,
 the per-frame result and the ground truth, for plots). Bad input raises `InputError`,
-`ConfigError` or `NotStillError` with a message that names the file.
+`ConfigError` or `NotInitializedError` with a message that names the file.
 """
 
 import json
@@ -147,7 +147,8 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
     }
     if gt is not None:
         metrics["ate_rmse_m"] = round(ate_rmse(poses(result.t, result.p_n, result.q_nb), gt), 4)
-    write_calibration(result, out / "calibration.yaml")
+    if len(result.t):
+        write_calibration(result, out / "calibration.yaml")
     return Run(metrics, result, gt)
 
 

@@ -53,6 +53,12 @@ def test_run_asl_and_bag_agree(asl, tmp_path, config, capsys):
     assert np.linalg.norm(a[:, 1:4] - a[0, 1:4], axis=1).max() < 0.02
     metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
     assert set(metrics["seconds"]) == {"reading", "frontend", "backend"}
+    assert metrics["init_method"] == "static"  # --init auto on a still start
+    # not estimated, the calibration written is the configured one, with std 0
+    calib = yaml.safe_load((tmp_path / "a" / "calibration.yaml").read_text())
+    np.testing.assert_allclose(calib["T_body_cam"], config.camera.T_body_cam, atol=1e-12)
+    assert calib["time_offset_s"] == config.calibration.time_offset_s
+    assert calib["sigma_time_offset_s"] == 0.0
     assert (tmp_path / "a" / "trajectory.png").stat().st_size > 10_000
     assert "trajectory.png" in capsys.readouterr().out
 
