@@ -171,9 +171,9 @@ def landmark_rows(max_clones: int) -> slice:
 
 
 def calibration_sigma(P) -> jnp.ndarray:
-    """(7,) std of the calibration error state in ``P``: rotation (rad), translation (m),
-    time offset (s)."""
-    return jnp.sqrt(jnp.diag(P)[CALIB])
+    """(7,) std of the calibration error state in ``P`` (a JAX or numpy array; at least the
+    first 22 rows and columns): rotation (rad), translation (m), time offset (s)."""
+    return P.diagonal()[CALIB] ** 0.5
 
 
 def nav_state(t, q_nb, v_n, p_n, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)) -> NavState:

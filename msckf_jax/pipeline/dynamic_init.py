@@ -60,11 +60,11 @@ def excitation(imu: ImuSamples, t0: float, t1: float, block_s: float = 0.1) -> f
 
 
 def preintegrate(imu: ImuSamples, t_frames, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)):
-    """``R_k`` (b_k -> b0), ``dv_k`` (m/s) and ``dp_k`` (m) in b0 at each of ``t_frames`` (s)
+    """``R_k`` (b_k -> b0) and ``dp_k`` (m, in b0) at each of ``t_frames`` (s)
     from the first, with the gyro drift ``bg_b`` and accel bias ``ba_b`` taken out, gravity
     excluded (midpoint intervals of `imu_chunks`)."""
     R, dv, dp = np.eye(3), np.zeros(3), np.zeros(3)
-    out_R, out_v, out_p = [R], [dv], [dp]
+    out_R, out_p = [R], [dp]
     for t0, t1 in zip(t_frames[:-1], t_frames[1:]):
         lo = max(int(np.searchsorted(imu.t, t0)) - 1, 0)
         hi = int(np.searchsorted(imu.t, t1)) + 1
@@ -80,24 +80,23 @@ def preintegrate(imu: ImuSamples, t_frames, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0
             dv = dv + a * dt
             R = R @ exp_np(w * dt)
         out_R.append(R)
-        out_v.append(dv)
         out_p.append(dp)
-    return np.asarray(out_R), np.asarray(out_v), np.asarray(out_p)
+    return np.asarray(out_R), np.asarray(out_p)
 
 
 def bias_jacobians(imu: ImuSamples, t_frames, eps: float = 1e-6):
     """Sensitivities of the preintegration at each frame to the biases (finite differences,
     at zero bias): ``Theta`` (K, 3, 3) with ``R_k(bg) ~= R_k exp([Theta_k bg x])``, ``Pg``,
     ``Pa`` (K, 3, 3) with ``dp_k(bg, ba) ~= dp_k + Pg_k bg + Pa_k ba``."""
-    R0, _, p0 = preintegrate(imu, t_frames)
+    R0, p0 = preintegrate(imu, t_frames)
     Theta, Pg, Pa = (np.zeros((len(t_frames), 3, 3)) for _ in range(3))
     for j in range(3):
         e = np.zeros(3)
         e[j] = eps
-        R1, _, p1 = preintegrate(imu, t_frames, bg_b=e)
+        R1, p1 = preintegrate(imu, t_frames, bg_b=e)
         Theta[:, :, j] = [_small_log(R) / eps for R in np.einsum("kji,kjl->kil", R0, R1)]
         Pg[:, :, j] = (p1 - p0) / eps
-        Pa[:, :, j] = (preintegrate(imu, t_frames, ba_b=e)[2] - p0) / eps
+        Pa[:, :, j] = (preintegrate(imu, t_frames, ba_b=e)[1] - p0) / eps
     return Theta, Pg, Pa
 
 
@@ -259,7 +258,7 @@ def dynamic_initialize(frames, t_frames, imu: ImuSamples, config: Config) -> Dyn
     for k, (ids, xy) in enumerate(frames):
         for i, p in zip(np.asarray(ids), np.asarray(xy).reshape(-1, 2)):
             tracks.setdefault(int(i), []).append((k, p))
-    R_k, _, dp_k = preintegrate(imu, t_frames)
+    R_k, dp_k = preintegrate(imu, t_frames)
     t_rel = t_frames - t_frames[0]
     gravity = config.imu.gravity
     tracks = {i: obs for i, obs in tracks.items() if len(obs) >= 3}

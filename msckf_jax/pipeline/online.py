@@ -18,6 +18,7 @@ from msckf_jax.core.filter import make_filter
 from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.core.slam import landmark_positions
 from msckf_jax.core.state import (
+    CORE_DIM,
     IMU_DIM,
     POS,
     Calibration,
@@ -163,12 +164,12 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         too_short += stats.too_short
         over_capacity += stats.over_capacity
         state, report = filt.on_frame(state, plan, noise)
-        nav, P_imu, report, points, cal = jax.device_get((
-            state.nav, state.P[:IMU_DIM, :IMU_DIM], report,
-            landmark_positions(state) if fcfg.max_slam_features else no_landmarks,
-            (state.calib, calibration_sigma(state.P))))
+        nav, P_core, report, points, calib_now = jax.device_get((
+            state.nav, state.P[:CORE_DIM, :CORE_DIM], report,
+            landmark_positions(state) if fcfg.max_slam_features else no_landmarks, state.calib))
         fused = report.used > 0 or report.slam_used > 0
         gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
+        P_imu = P_core[:IMU_DIM, :IMU_DIM]
         diverged = divergence(nav, P_imu, gated_streak, fcfg)
         if diverged is not None:
             resets += 1
@@ -176,8 +177,9 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
                  "reset")
             state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
-            nav, P_imu, cal = jax.device_get((state.nav, state.P[:IMU_DIM, :IMU_DIM],
-                                              (state.calib, calibration_sigma(state.P))))
+            nav, P_core, calib_now = jax.device_get((state.nav, state.P[:CORE_DIM, :CORE_DIM],
+                                                     state.calib))
+            P_imu = P_core[:IMU_DIM, :IMU_DIM]
         good_nav = nav
         out_t.append(t_frame)
         out_p.append(nav.p_n)
@@ -186,7 +188,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         out_s.append(P_imu)
         out_l.append(points)
         reports.append(report)
-        calib.append(cal)
+        calib.append((calib_now, calibration_sigma(P_core)))
         if progress is not None:
             progress(t_frame, nav)
     wall = time.perf_counter() - start
