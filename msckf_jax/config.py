@@ -10,6 +10,7 @@ except `Config.noise`, a `NoiseParams` pytree of positive leaves that optax may 
 import dataclasses
 import difflib
 import math
+import types
 import typing
 from pathlib import Path
 from typing import NamedTuple
@@ -241,6 +242,11 @@ def _read_yaml(path: Path) -> dict:
 def _convert(hint, value, where: str):
     """``value`` converted to the type ``hint``; raises TypeError naming nothing (caller does)."""
     origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):  # ``X | None``: absent or null is None
+        if value is None:
+            return None
+        return _convert(next(a for a in typing.get_args(hint) if a is not type(None)), value,
+                        where)
     if dataclasses.is_dataclass(hint) or (isinstance(hint, type) and issubclass(hint, tuple)
                                           and hasattr(hint, "_fields")):
         return _build(hint, value, where)
@@ -294,8 +300,12 @@ def _build(cls, data, where: str):
             hint = f" (did you mean '{prefix}{close[0]}'?)" if close else ""
             raise _KeyError(f"{prefix}{key}", f"unknown key{hint}")
     values = {}
+    optional = {f.name for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING
+                } if dataclasses.is_dataclass(cls) else set()
     for name in names:
         if name not in data:
+            if name in optional:
+                continue
             raise _KeyError(f"{prefix}{name}", "missing")
         try:
             values[name] = _convert(hints[name], data[name], f"{prefix}{name}")
@@ -330,10 +340,21 @@ def config_to_dict(config: Config) -> dict:
     return plain(config)
 
 
+def load_strict(cls, path):
+    """An instance of the dataclass ``cls`` from the YAML file ``path``, checked as strictly as
+    `load_config` (dataclass fields with a default may be left out, ``X | None`` ones may be
+    null); an unknown, repeated, missing or mistyped key is a `ConfigError` naming the file and
+    the key."""
+    path = Path(path)
+    try:
+        return _build(cls, _read_yaml(path), "")
+    except _KeyError as err:
+        raise ConfigError(f"{path}: {err}") from None
+
+
 def load_config(path) -> Config:
     """`Config` from the project's YAML file at ``path`` (strict schema)."""
-    path = Path(path)
-    return config_from_dict(_read_yaml(path), str(path))
+    return load_strict(Config, path)
 
 
 def save_config(config: Config, path) -> None:

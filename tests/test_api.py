@@ -9,7 +9,7 @@ from pathlib import Path
 import msckf_jax
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
-HEAVY = ("cv2", "rosbags", "matplotlib", "evo", "tqdm")
+HEAVY = ("cv2", "rosbags", "matplotlib", "evo", "tqdm", "distributed")
 
 
 def test_every_public_name_resolves():

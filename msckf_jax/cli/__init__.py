@@ -1,14 +1,11 @@
 """The ``msckf-jax`` command: one module per command, and the figures (`plots`)."""
 
 import argparse
-import os
 import sys
-from pathlib import Path
-
-import jax
 
 from msckf_jax import __version__
-from msckf_jax.cli import bench, evaluate, run, simulate, study, track, tune
+from msckf_jax.cli import bench, evaluate, run, simulate, study, sweep, track, tune
+from msckf_jax.pipeline.compilation import cache_dir, enable_compilation_cache
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,24 +25,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_parser(sub)
     tune.add_parser(sub)
     study.add_parser(sub)
+    sweep.add_parser(sub)
     track.add_parser(sub)
     simulate.add_parser(sub)
     return parser
-
-
-def cache_dir() -> Path:
-    """Where compiled programs are kept: ``$MSCKF_JAX_CACHE_DIR``, else ``msckf_jax/jax`` in
-    the user's cache directory (``$XDG_CACHE_HOME``, else ``~/.cache``)."""
-    if os.environ.get("MSCKF_JAX_CACHE_DIR"):
-        return Path(os.environ["MSCKF_JAX_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "msckf_jax" / "jax"
-
-
-def enable_compilation_cache(directory: Path) -> None:
-    """JAX's persistent compilation cache in ``directory``, for every compiled program."""
-    jax.config.update("jax_compilation_cache_dir", str(directory))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def main(argv=None) -> int:
@@ -55,8 +38,9 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    if not args.no_cache:
-        enable_compilation_cache(cache_dir())
+    args.cache = None if args.no_cache else cache_dir()
+    if args.cache is not None:
+        enable_compilation_cache(args.cache)
     return args.func(args)
 
 

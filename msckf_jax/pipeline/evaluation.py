@@ -139,6 +139,17 @@ def ate_rmse(est: GroundTruth, gt: GroundTruth) -> float:
         raise InputError(f"ATE: {err}") from None
 
 
+def rpe_rmse(est: GroundTruth, gt: GroundTruth, delta_m: float = 1.0) -> float | None:
+    """RPE RMSE, translation part (m), of ``est`` against ``gt`` over pose pairs ``delta_m``
+    apart along the ground truth; None when the path is too short for one pair (or evo cannot
+    associate the trajectories)."""
+    try:
+        ref, est_s = _associated(est, gt)
+        return rpe(ref, est_s, delta_m).rmse
+    except EvoException:
+        return None
+
+
 def evaluate_files(est_path, gt_path, rpe_delta_m: float = 1.0):
     """`evaluate` of two trajectory files; returns (Evaluation, estimate, ground truth).
 

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from msckf_jax.config import Config
 from msckf_jax.core.filter import Filter, make_filter
@@ -219,13 +220,45 @@ def _replay_program(filt: Filter, bucketed: bool):
 
 
 def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
-                 runs: bool = True, params: bool = False) -> ReplayResult:
+                 runs: bool = True, params: bool = False, devices=None) -> ReplayResult:
     """`replay` vmapped over Monte-Carlo runs (``padded`` stacked with `stack_sequences`,
-    ``nav0`` with `stack`,
-    leading axis R) and/or parameter sets (``noise`` with leaf shape (S,)); the result's leading
-    axes are (S, R) in that order where batched."""
+    ``nav0`` with `stack`, leading axis R) and/or parameter sets (``noise`` with leaf shape
+    (S,)); the result's leading axes are (S, R) in that order where batched. The batch (the
+    runs, else the parameter sets) is split over ``devices`` with `jax.sharding`, padded to a
+    multiple of their number; one device runs it whole. ``devices`` defaults to all of JAX's
+    accelerators (GPUs), else the first CPU device: forced host devices
+    (``--xla_force_host_platform_device_count``) share one thread pool with the LAPACK kernels,
+    which wedges it (the program hangs on a 2-core machine); on CPUs run batches in several
+    processes instead (`msckf-jax sweep`)."""
     program = _batch_program(make_filter(config), runs, params)
-    return program(noise, padded, nav0)
+    if devices is None:
+        devices = jax.devices()
+        devices = devices if devices[0].platform != "cpu" else devices[:1]
+    devices = list(devices)
+    if len(devices) == 1:
+        return program(noise, padded, nav0)
+    if runs:
+        (padded, nav0), size = shard_batch((padded, nav0), devices)
+        out = program(noise, padded, nav0)
+        return jax.tree_util.tree_map(lambda x: x[:, :size] if params else x[:size], out)
+    noise, size = shard_batch(noise, devices)
+    return jax.tree_util.tree_map(lambda x: x[:size], program(noise, padded, nav0))
+
+
+def shard_batch(tree, devices):
+    """``tree``'s leading (batch) axis padded, by repeating its last entry, to a multiple of
+    ``len(devices)`` and split over them; returns the sharded tree and the batch size."""
+    size = jax.tree_util.tree_leaves(tree)[0].shape[0]
+    extra = -size % len(devices)
+    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+
+    def split(x):
+        x = jnp.asarray(x)
+        if extra:
+            x = jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+        return jax.device_put(x, sharding)
+
+    return jax.tree_util.tree_map(split, tree), size
 
 
 @functools.lru_cache(maxsize=8)

@@ -26,7 +26,7 @@ from msckf_jax.datasets.sequence import ImuSamples, Sequence, check_imu
 from msckf_jax.datasets.tracks import load_tracks
 from msckf_jax.datasets.tum import TumWriter
 from msckf_jax.errors import InputError
-from msckf_jax.pipeline.evaluation import ate_rmse
+from msckf_jax.pipeline.evaluation import ate_rmse, rpe_rmse
 from msckf_jax.pipeline.initialization import start_state
 from msckf_jax.pipeline.online import (
     Lookahead,
@@ -146,7 +146,10 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
         "init_delay_s": round(float(nav0.t) - float(frame_t[first]), 3),
     }
     if gt is not None:
-        metrics["ate_rmse_m"] = round(ate_rmse(poses(result.t, result.p_n, result.q_nb), gt), 4)
+        est = poses(result.t, result.p_n, result.q_nb)
+        metrics["ate_rmse_m"] = round(ate_rmse(est, gt), 4)
+        rpe = rpe_rmse(est, gt)
+        metrics["rpe_rmse_m"] = None if rpe is None else round(rpe, 4)  # 1 m apart
     if len(result.t):
         write_calibration(result, out / "calibration.yaml")
     return Run(metrics, result, gt)

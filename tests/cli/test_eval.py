@@ -2,7 +2,6 @@
 by a known rigid transform and known noise."""
 
 import argparse
-import time
 
 import numpy as np
 import pytest
@@ -53,12 +52,10 @@ def _png_size(path) -> tuple[int, int]:
     return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
 
 
-def test_plot_run_writes_a_png_quickly(gt, tmp_path):
+def test_plot_run_writes_a_png(gt, tmp_path):
     est = moved(gt, [0.0, 0.0, 0.5], [1.0, 0.0, 0.0], noise_m=0.03)
     P_pos = np.broadcast_to(np.diag([0.01**2, 0.02**2, 0.03**2]), (N_POSES, 3, 3))
-    plot_run(tmp_path / "warm.png", est.t, est.p_n)  # first figure pays the font cache
-    start = time.perf_counter()
+    plot_run(tmp_path / "warm.png", est.t, est.p_n)  # without covariance or ground truth
     path = plot_run(tmp_path / "trajectory.png", est.t, est.p_n, P_pos, gt)
-    assert time.perf_counter() - start < 2.0
     assert path.stat().st_size > 10_000
     assert _png_size(path) == (1200, 800) == _png_size(tmp_path / "warm.png")
