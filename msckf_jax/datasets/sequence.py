@@ -2,11 +2,13 @@
 
 `msckf_jax.datasets.euroc.EurocSequence` reads an EuRoC ASL folder,
 `msckf_jax.datasets.bags.BagSequence` ROS1 and ROS2 bags. Images are yielded one at a time
-(never the whole sequence in memory). IMU checks (`check_imu`) name the source and the sample
-at fault.
+(never the whole sequence in memory; `prefetched` reads a few ahead on a thread). IMU checks
+(`check_imu`) name the source and the sample at fault.
 """
 
-from collections.abc import Iterator
+import queue
+import threading
+from collections.abc import Iterable, Iterator
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -60,3 +62,44 @@ def check_imu(imu: ImuSamples, source: str) -> ImuSamples:
         what = "duplicated" if dt[k - 1] == 0 else "out of order"
         raise InputError(f"{source}: IMU timestamp {what} at sample {k} (t = {imu.t[k]:.6f} s)")
     return imu
+
+
+def prefetched(items: Iterable, depth: int = 4) -> Iterator:
+    """``items`` (e.g. a sequence's `Frame` s) produced on a reader thread up to ``depth``
+    ahead, so that reading and decoding (OpenCV and file reads release the GIL) overlap the
+    filter; an exception the reader meets is raised here, where its item would have come.
+    Closing the iterator stops the reader."""
+    channel: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def send(message) -> bool:
+        while not stop.is_set():
+            try:
+                channel.put(message, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def reader() -> None:
+        try:
+            for item in items:
+                if not send((True, item)):
+                    return
+        except BaseException as err:  # noqa: BLE001 (handed to the consumer)
+            send((False, err))
+            return
+        send((False, None))
+
+    threading.Thread(target=reader, daemon=True, name="msckf-jax-reader").start()
+    try:
+        while True:
+            ok, value = channel.get()
+            if ok:
+                yield value
+            elif value is None:
+                return
+            else:
+                raise value
+    finally:
+        stop.set()

@@ -27,7 +27,7 @@ from msckf_jax.core.state import (
     NavState,
     calibration_sigma,
 )
-from msckf_jax.datasets.sequence import ImuSamples, Sequence
+from msckf_jax.datasets.sequence import ImuSamples, Sequence, prefetched
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
@@ -236,11 +236,12 @@ class Lookahead:
 
 
 class OnlineFrontend:
-    """``observe(k, state)`` for `run_frames` over a `Sequence`'s images (``state`` None:
-    tracked without the filter's predicted rotation)."""
+    """``observe(k, state)`` for `run_frames` over a `Sequence`'s images, read ahead on a
+    thread (`prefetched`; ``seconds["read"]`` is the time spent waiting for them); ``state``
+    None: tracked without the filter's predicted rotation."""
 
     def __init__(self, sequence: Sequence, config: Config, tracker: TrackerConfig | None = None):
-        self.frames = iter(sequence.frames())
+        self.frames = prefetched(sequence.frames())
         self.tracker = tracker or TrackerConfig(max_features=config.filter.max_features)
         self.cam = camera_from_config(config.camera)
         self.resolution = tuple(config.camera.resolution)

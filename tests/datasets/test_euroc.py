@@ -1,10 +1,13 @@
 """The EuRoC ASL reader on the shipped real V1_01 excerpt (12 frames, still camera)."""
 
+import threading
+
 import numpy as np
 import pytest
 
 from msckf_jax.datasets import shipped
 from msckf_jax.datasets.euroc import iter_images, read_image, read_imu
+from msckf_jax.datasets.sequence import prefetched
 from msckf_jax.errors import InputError
 
 DATASET = shipped("euroc_v1_01_micro")
@@ -28,3 +31,34 @@ def test_reader_errors_name_the_missing_file(tmp_path):
         next(iter_images(tmp_path))
     with pytest.raises(InputError, match="nothere.png"):
         read_image(tmp_path / "nothere.png")
+
+
+def test_prefetched_frames_keep_order_errors_and_stop_when_closed():
+    """Read ahead on a thread: the same items in order, the reader's error raised where its
+    item would have come, and closing the iterator stops the reader."""
+    assert list(prefetched(iter(range(50)), depth=3)) == list(range(50))
+
+    def failing():
+        yield "a"
+        yield "b"
+        raise InputError("frame.png: cannot read")
+
+    got = []
+    with pytest.raises(InputError, match="frame.png"):
+        for item in prefetched(failing()):
+            got.append(item)
+    assert got == ["a", "b"]
+    read = []
+
+    def endless():
+        for k in range(10**6):
+            read.append(k)
+            yield k
+
+    stream = prefetched(endless(), depth=2)
+    assert [next(stream), next(stream)] == [0, 1]
+    stream.close()
+    for thread in threading.enumerate():
+        if thread.name == "msckf-jax-reader":
+            thread.join(timeout=2.0)
+    assert len(read) <= 2 + 2 + 1  # taken, queued, and the one the reader held
