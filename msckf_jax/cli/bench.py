@@ -1,6 +1,7 @@
 """``msckf-jax bench``: timings of the frontend by stage, propagation, one frame's update and a
 whole step-by-step replay (with 0, 25 and 50 landmark slots by default), the compiled scan
-replay with its gradient, and vmapped Monte-Carlo runs (this CPU).
+replay with its gradient, vmapped Monte-Carlo runs, and the whole ``msckf-jax run`` process on
+a rendered recording, first run (empty compilation cache) and second (this CPU).
 
 The frontend part plays the shipped EuRoC V1_01 frames (752x480) forwards and backwards, so
 every step tracks the previous image; the first steps warm up the compiled camera functions
@@ -9,8 +10,14 @@ built inside ``cv2.calcOpticalFlowPyrLK`` and count as ``track``), ``track`` (pr
 forward-backward KLT, undistortion), ``ransac``, ``detect`` (pruning and FAST).
 """
 
+import json
+import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -171,6 +178,41 @@ def bench_monte_carlo(config, runs=32, duration_s=10.0) -> dict:
             "mc_realtime_factor": runs * duration_s / mc_s}
 
 
+def _process(args, env, log) -> tuple[float, float]:
+    """Wall seconds and peak resident memory (MiB) of the process ``python -m msckf_jax ARGS``
+    (its stderr to the file ``log``); RuntimeError with the end of its log when it fails."""
+    start = time.perf_counter()
+    with open(log, "w") as stderr:
+        proc = subprocess.Popen([sys.executable, "-m", "msckf_jax", *args], env=env,
+                                stdout=subprocess.DEVNULL, stderr=stderr)
+        _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - start
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"msckf-jax {' '.join(args)} failed: "
+                           f"{Path(log).read_text().strip()[-500:]}")
+    return wall, usage.ru_maxrss / 1024
+
+
+def bench_end_to_end(seconds: float = 60.0) -> dict:
+    """The whole ``msckf-jax run --init gt`` process on a rendered ``seconds`` s, 20 Hz, 752x480
+    recording, twice: first with an empty compilation cache, then with the one it filled."""
+    with tempfile.TemporaryDirectory(prefix="msckf_jax_bench_") as tmp:
+        env = {**os.environ, "MSCKF_JAX_CACHE_DIR": str(Path(tmp) / "cache")}
+        log = Path(tmp) / "stderr.txt"
+        _process(["simulate", "--out", tmp, "--mode", "images", "--duration", str(seconds)],
+                 env, log)
+        runs = [_process(["run", tmp, "--init", "gt", "--out", str(Path(tmp) / f"out{k}")],
+                         env, log) for k in range(2)]
+        metrics = json.loads((Path(tmp) / "out1" / "metrics.json").read_text())
+    (first_s, first_mb), (second_s, second_mb) = runs
+    split = metrics["seconds"]
+    return {"e2e_seconds": seconds, "e2e_first_run_s": first_s, "e2e_second_run_s": second_s,
+            "e2e_realtime_factor": seconds / second_s, "e2e_peak_mb": max(first_mb, second_mb),
+            "e2e_reading_s": split["reading"], "e2e_frontend_s": split["frontend"],
+            "e2e_backend_s": split["backend"], "e2e_ate_m": metrics["ate_rmse_m"]}
+
+
 def run_bench(args) -> int:
     config = load_config(default_config_path())
     parts = [bench_frontend, bench_propagation]
@@ -180,6 +222,8 @@ def run_bench(args) -> int:
     parts.append(bench_scan)
     if args.mc_runs > 0:
         parts.append(lambda c: bench_monte_carlo(c, args.mc_runs, args.mc_seconds))
+    if args.e2e_seconds > 0:
+        parts.append(lambda c: bench_end_to_end(args.e2e_seconds))
     for part in parts:
         results = part(config)
         print(", ".join(f"{k} {v:.4g}" for k, v in results.items()), flush=True)
@@ -195,6 +239,9 @@ def add_parser(subparsers) -> None:
                    help="vmapped Monte-Carlo runs (default 32; 0 skips them)")
     p.add_argument("--mc-seconds", type=float, default=10.0,
                    help="simulated seconds per Monte-Carlo run (default 10)")
+    p.add_argument("--e2e-seconds", type=float, default=60.0,
+                   help="rendered recording for the whole-process run, s (default 60; 0 "
+                        "skips it)")
     p.add_argument("--landmarks", type=lambda s: [int(x) for x in s.split(",")],
                    default=[0, 25, 50], help="landmark capacities (filter.max_slam_features) "
                    "to time on_frame and the step-by-step replay with (default 0,25,50)")
