@@ -34,11 +34,12 @@ from msckf_jax.datasets.groundtruth import load_groundtruth, poses
 from msckf_jax.datasets.tracks import load_tracks
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
 from msckf_jax.pipeline import tuning
-from msckf_jax.pipeline.consistency import simulated_batch
+from msckf_jax.pipeline.consistency import batch_monte_carlo, simulated_batch
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_tracks
 from msckf_jax.pipeline.replay import prepare, replay_batch, replay_program
+from msckf_jax.pipeline.sweep import monte_carlo_on_dask
 
 STAGES = ("pyramid", "track", "ransac", "detect")
 
@@ -168,14 +169,30 @@ def bench_scan(config) -> dict:
             "grad_s": grad_s, "grad_over_scan": grad_s / scan_s}
 
 
-def bench_monte_carlo(config, runs=32, duration_s=10.0) -> dict:
-    """`replay_batch` (vmap) over ``runs`` simulated flights of ``duration_s`` s."""
+def bench_monte_carlo(config, runs=32, duration_s=10.0, workers=0) -> dict:
+    """`replay_batch` (vmap) over ``runs`` simulated flights of ``duration_s`` s; with
+    ``workers``, also the same runs split over that many Dask worker processes
+    (`monte_carlo_on_dask`, twice: the second finds the programs in the compilation cache)
+    against the whole `batch_monte_carlo` in this process (``mc_whole_s``)."""
     mc = simulated_batch(config, runs, duration_s)
     first_s, mc_ms = _timed(lambda: replay_batch(config.noise, mc.padded, mc.nav0, config), 1)
     mc_s = 1e-3 * mc_ms
-    return {"mc_runs": runs, "mc_seconds_each": duration_s, "mc_first_call_s": first_s,
-            "mc_s": mc_s, "mc_runs_per_s": runs / mc_s,
-            "mc_realtime_factor": runs * duration_s / mc_s}
+    out = {"mc_runs": runs, "mc_seconds_each": duration_s, "mc_first_call_s": first_s,
+           "mc_s": mc_s, "mc_runs_per_s": runs / mc_s,
+           "mc_realtime_factor": runs * duration_s / mc_s}
+    if workers:  # against the whole in-process Monte-Carlo: simulation, preparation, replay
+        start = time.perf_counter()
+        batch_monte_carlo(config, runs, duration_s)
+        out["mc_whole_s"] = time.perf_counter() - start
+        cache = jax.config.jax_compilation_cache_dir is not None
+        times = []
+        for _ in range(2):
+            start = time.perf_counter()
+            monte_carlo_on_dask(config, runs, duration_s, workers=workers, cache=cache)
+            times.append(time.perf_counter() - start)
+        out.update(mc_dask_workers=workers, mc_dask_first_s=times[0], mc_dask_s=times[1],
+                   mc_dask_runs_per_s=runs / times[1])
+    return out
 
 
 def _process(args, env, log) -> tuple[float, float]:
@@ -221,7 +238,8 @@ def run_bench(args) -> int:
                                           **bench_replay(with_filter(c, max_slam_features=n))}]
     parts.append(bench_scan)
     if args.mc_runs > 0:
-        parts.append(lambda c: bench_monte_carlo(c, args.mc_runs, args.mc_seconds))
+        parts.append(lambda c: bench_monte_carlo(c, args.mc_runs, args.mc_seconds,
+                                                 args.mc_workers))
     if args.e2e_seconds > 0:
         parts.append(lambda c: bench_end_to_end(args.e2e_seconds))
     for part in parts:
@@ -239,6 +257,9 @@ def add_parser(subparsers) -> None:
                    help="vmapped Monte-Carlo runs (default 32; 0 skips them)")
     p.add_argument("--mc-seconds", type=float, default=10.0,
                    help="simulated seconds per Monte-Carlo run (default 10)")
+    p.add_argument("--mc-workers", type=int, default=2,
+                   help="also split the Monte-Carlo runs over this many Dask worker processes, "
+                        "cluster start and simulation included (default 2; 0 skips it)")
     p.add_argument("--e2e-seconds", type=float, default=60.0,
                    help="rendered recording for the whole-process run, s (default 60; 0 "
                         "skips it)")

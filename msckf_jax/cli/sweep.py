@@ -38,7 +38,8 @@ def _sweep(args) -> int:
         status = f"error: {row['error']}" if row["error"] else f"ATE {row['ate_rmse_m']} m"
         print(f"  {row['task']}: {status} ({row['wall_s']} s)", file=sys.stderr, flush=True)
 
-    rows = sweep(tasks, args.out, args.workers, args.scheduler, args.cache, report)
+    rows = sweep(tasks, args.out, args.workers, args.scheduler, args.cache is not None,
+                 report)
     print((Path(args.out) / "results.md").read_text(), end="")
     failed = sum(1 for r in rows if r["error"])
     print(f"wrote {Path(args.out) / 'results.csv'} and results.md"

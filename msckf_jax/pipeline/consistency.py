@@ -109,35 +109,59 @@ class SimulatedBatch(NamedTuple):
     nav0: object  # `NavState`, leaves (R, ...): perturbed starts
 
 
-def simulated_batch(config: Config, runs: int, duration_s: float, seed: int = 0):
+def simulated_runs(config: Config, runs: int, duration_s: float, seed: int = 0):
     """``runs`` figure-eight flights of ``duration_s`` (s) with independent IMU, pixel noise,
-    biases, maps and starts perturbed from the initial covariance (seeds ``seed`` on)."""
+    biases and maps (seeds ``seed`` on), and their starts perturbed from the initial covariance
+    (one generator seeded ``seed``, drawn in run order): two lists."""
     traj = trajectory.figure_eight(max(duration_s, 20.0), R_bc=config.camera.R_bc)
     rng = np.random.default_rng(seed)
     sims = [simulate(traj, config, seed=seed + r, duration_s=duration_s, prior_biases=True)
             for r in range(runs)]
-    starts = [perturbed_start(sim, config.noise, rng) for sim in sims]
+    return sims, [perturbed_start(sim, config.noise, rng) for sim in sims]
+
+
+def batch_of(sims: list, starts: list, config: Config) -> SimulatedBatch:
+    """Simulated runs and their starts prepared and stacked for `replay_batch`."""
     padded = stack_sequences([prepare(track_sequence(sim), config, nav)
                               for sim, nav in zip(sims, starts)])
     return SimulatedBatch(sims, padded, stack(starts))
 
 
-def batch_statistics(batch: SimulatedBatch, out: ReplayResult) -> MonteCarlo:
-    """`monte_carlo` statistics of a `replay_batch` result against the simulators' truth; the
-    NIS over every triangulated feature, the gated ones too (the gate alone would bias it low)."""
+def simulated_batch(config: Config, runs: int, duration_s: float, seed: int = 0):
+    """The `simulated_runs` as one `SimulatedBatch`."""
+    return batch_of(*simulated_runs(config, runs, duration_s, seed), config)
+
+
+def statistics_inputs(batch: SimulatedBatch, out: ReplayResult) -> tuple:
+    """The arguments of `monte_carlo` (numpy, leading axis the runs) for a `replay_batch`
+    result against the simulators' truth; the NIS over every triangulated feature, the gated
+    ones too (the gate alone would bias it low)."""
     k = [np.searchsorted(sim.truth.t, np.asarray(t)) for sim, t in zip(batch.sims,
                                                                         batch.padded.t)]
     p_true = np.stack([sim.truth.p_n[i] for sim, i in zip(batch.sims, k)])
     q_true = np.stack([sim.truth.q_nb[i] for sim, i in zip(batch.sims, k)])
-    return monte_carlo(out.p_n, out.q_nb, out.P_imu, p_true, q_true, out.reports.nis_all,
-                       out.reports.dof_all)
+    return (np.asarray(out.p_n), np.asarray(out.q_nb), np.asarray(out.P_imu), p_true, q_true,
+            np.asarray(out.reports.nis_all), np.asarray(out.reports.dof_all))
+
+
+def batch_statistics(batch: SimulatedBatch, out: ReplayResult) -> MonteCarlo:
+    """`monte_carlo` statistics of a `replay_batch` result (`statistics_inputs`)."""
+    return monte_carlo(*statistics_inputs(batch, out))
+
+
+def replayed_runs(sims: list, starts: list, config: Config, noise=None) -> tuple:
+    """`statistics_inputs` of runs replayed as one vmapped program with the filter noise
+    ``noise`` (default: the true one, ``config.noise``): what one process of a Monte-Carlo
+    split over processes computes (`msckf_jax.pipeline.sweep.monte_carlo_on_dask`)."""
+    batch = batch_of(sims, starts, config)
+    out = replay_batch(config.noise if noise is None else noise, batch.padded, batch.nav0,
+                       config)
+    return statistics_inputs(batch, out)
 
 
 def batch_monte_carlo(config: Config, runs: int, duration_s: float, seed: int = 0,
                       noise=None) -> MonteCarlo:
     """Consistency of ``runs`` simulated flights replayed as one vmapped program with the
     filter noise ``noise`` (default: the true one, ``config.noise``)."""
-    batch = simulated_batch(config, runs, duration_s, seed)
-    out = replay_batch(config.noise if noise is None else noise, batch.padded, batch.nav0,
-                       config)
-    return batch_statistics(batch, out)
+    return monte_carlo(*replayed_runs(*simulated_runs(config, runs, duration_s, seed), config,
+                                      noise))

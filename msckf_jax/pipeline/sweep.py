@@ -18,6 +18,8 @@ the RPE, the wall time, the real-time factor, the resets, and the error of a tas
 (its traceback in its folder's ``error.log``). A failed task stops nothing; a rerun into the
 same ``DIR`` keeps the finished rows and runs the rest. On a remote cluster the workers must
 see the input paths and ``DIR`` (a shared file system).
+
+`monte_carlo_on_dask` splits a Monte-Carlo batch over the same kind of cluster.
 """
 
 import contextlib
@@ -28,9 +30,17 @@ import time
 import traceback
 from pathlib import Path
 
-from msckf_jax.config import default_config_path, load_config, load_strict
+import numpy as np
+
+from msckf_jax.config import Config, default_config_path, load_config, load_strict
 from msckf_jax.errors import ConfigError
-from msckf_jax.pipeline.compilation import enable_compilation_cache
+from msckf_jax.pipeline.compilation import cache_dir, enable_compilation_cache
+from msckf_jax.pipeline.consistency import (
+    MonteCarlo,
+    monte_carlo,
+    replayed_runs,
+    simulated_runs,
+)
 from msckf_jax.pipeline.runs import replay_tracks, run_dataset
 from msckf_jax.sim.trajectory import GENERATED
 
@@ -174,12 +184,13 @@ def empty_row(task: Task) -> dict:
     return row
 
 
-def run_task(task: Task, out_root, cache=None) -> dict:
+def run_task(task: Task, out_root, cache: bool = False) -> dict:
     """``task`` run into ``out_root/<task.name>``: its results row. Never raises: an error is
-    the row's ``error`` (type and message) and its traceback is ``error.log``. ``cache``: the
-    compilation cache folder (None: none), set in the worker before anything compiles."""
-    if cache is not None:
-        enable_compilation_cache(cache)
+    the row's ``error`` (type and message) and its traceback is ``error.log``. ``cache``: use the
+    persistent compilation cache, in the worker's `cache_dir` (its ``$MSCKF_JAX_CACHE_DIR``,
+    else its user's cache folder)."""
+    if cache:
+        enable_compilation_cache(cache_dir())
     out = Path(out_root) / task.name
     row = empty_row(task)
     started = time.perf_counter()
@@ -234,10 +245,11 @@ def dask_client(workers: int, scheduler: str | None):
 
 
 def sweep(tasks: list[Task], out_dir, workers: int = 2, scheduler: str | None = None,
-          cache=None, on_row=None) -> list[dict]:
+          cache: bool = False, on_row=None) -> list[dict]:
     """Every task of ``tasks`` not already finished in ``DIR/results.csv`` run on Dask (see
-    `dask_client`), the results rewritten as each ends; the rows in ``tasks``' order. ``on_row``:
-    called with each new row (progress). A task whose worker dies is reported in its row."""
+    `dask_client`), the results rewritten as each ends; the rows in ``tasks``' order. ``cache``:
+    the workers use the compilation cache (`run_task`); ``on_row``: called with each new row
+    (progress). A task whose worker dies is reported in its row."""
     from distributed import as_completed
 
     out = Path(out_dir)
@@ -266,3 +278,26 @@ def sweep(tasks: list[Task], out_dir, workers: int = 2, scheduler: str | None = 
                     on_row(row)
     save()
     return [rows[n] for n in names]
+
+
+def monte_carlo_on_dask(config: Config, runs: int, duration_s: float, seed: int = 0,
+                        workers: int = 2, scheduler: str | None = None, noise=None,
+                        cache: bool = False) -> MonteCarlo:
+    """`batch_monte_carlo` with its runs split over the processes of a Dask cluster (see
+    `dask_client`; one vmapped batch per worker): the CPU's way to use several cores for a
+    Monte-Carlo batch (`replay_batch` shards over devices, and a CPU is one). The runs are
+    simulated here, so the statistics equal `batch_monte_carlo`'s."""
+    sims, starts = simulated_runs(config, runs, duration_s, seed)
+    with dask_client(workers, scheduler) as client:
+        count = len(client.scheduler_info()["workers"]) if scheduler else workers
+        chunks = [c for c in np.array_split(np.arange(runs), max(count, 1)) if len(c)]
+        futures = [client.submit(_replayed_chunk, [sims[i] for i in c], [starts[i] for i in c],
+                                 config, noise, cache, pure=False) for c in chunks]
+        parts = client.gather(futures)
+    return monte_carlo(*(np.concatenate(x) for x in zip(*parts)))
+
+
+def _replayed_chunk(sims, starts, config, noise, cache: bool):
+    if cache:
+        enable_compilation_cache(cache_dir())
+    return replayed_runs(sims, starts, config, noise)

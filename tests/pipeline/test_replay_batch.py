@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from msckf_jax.pipeline.consistency import batch_monte_carlo, simulated_batch
+from msckf_jax.pipeline.consistency import batch_monte_carlo, batch_statistics, simulated_batch
 from msckf_jax.pipeline.replay import replay, replay_batch
+from msckf_jax.pipeline.sweep import monte_carlo_on_dask
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +38,18 @@ def test_batch_over_runs_equals_single_replays(batch, config):
                                         config))
     assert np.asarray(out.reports.used).sum() > 0
     assert not np.allclose(np.asarray(out.p_n[0]), np.asarray(out.p_n[1]))
+
+
+def test_monte_carlo_split_over_dask_workers_equals_one_batch(batch, config):
+    """The two runs of ``batch`` (seed 7), one per worker process: the same statistics as the
+    one vmapped batch of both."""
+    whole = batch_statistics(batch, replay_batch(config.noise, batch.padded, batch.nav0,
+                                                 config))
+    split = monte_carlo_on_dask(config, runs=2, duration_s=3.0, seed=7, workers=2, cache=True)
+    np.testing.assert_allclose(split.position, whole.position, rtol=1e-9)
+    np.testing.assert_allclose(split.orientation, whole.orientation, rtol=1e-9)
+    assert split.nis_per_dof == pytest.approx(whole.nis_per_dof, rel=1e-9)
+    assert split.nees_bounds == whole.nees_bounds and np.all(whole.position > 0)
 
 
 def test_batch_over_parameter_sets(batch, config):
