@@ -57,14 +57,13 @@ def _report(run: Run, out) -> int:
 
 def _run_run(args) -> int:
     return guarded(lambda: _report(
-        run_dataset(args.dataset, args.config, args.gt, args.init or "auto", args.out),
+        run_dataset(args.dataset, args.config, args.gt, args.init, args.out),
         args.out))
 
 
 def _run_replay(args) -> int:
     return guarded(lambda: _report(
-        replay_tracks(args.tracks, args.config, args.gt,
-                      args.init or ("gt" if args.gt else "auto"), args.out), args.out))
+        replay_tracks(args.tracks, args.config, args.gt, args.init, args.out), args.out))
 
 
 def _run_demo(args) -> int:

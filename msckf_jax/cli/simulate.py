@@ -9,7 +9,7 @@ from msckf_jax.datasets.bags import write_ros1_bag
 from msckf_jax.datasets.euroc import EurocSequence
 from msckf_jax.sim.render import make_scene, write_asl
 from msckf_jax.sim.sequence import room_box, simulate
-from msckf_jax.sim.trajectory import GENERATED, trajectory_from_file
+from msckf_jax.sim.trajectory import GENERATED, named_trajectory
 from msckf_jax.sim.writers import write_groundtruth_csv, write_tracks_csv
 
 
@@ -50,10 +50,7 @@ def run(args) -> int:
         print("simulate: --bag needs --mode images", file=sys.stderr)
         return 2
     config = load_config(args.config)
-    if args.trajectory in GENERATED:
-        traj = GENERATED[args.trajectory](args.duration, R_bc=config.camera.R_bc)
-    else:
-        traj = trajectory_from_file(args.trajectory, duration_s=args.duration)
+    traj = named_trajectory(args.trajectory, args.duration, config.camera.R_bc)
     sim = simulate(
         traj, config, seed=args.seed, duration_s=args.duration, camera_rate_hz=args.camera_rate,
         pixel_noise_px=args.pixel_noise, outlier_rate=args.outlier_rate,

@@ -179,9 +179,11 @@ def write_metrics(run: Run, out_dir) -> Run:
     return run
 
 
-def replay_tracks(tracks_path, config_path=None, gt_path=None, init="auto", out_dir="out",
+def replay_tracks(tracks_path, config_path=None, gt_path=None, init=None, out_dir="out",
                   show_progress=True) -> Run:
-    """The backend over a feature-track file; writes trajectory.txt, metrics.json."""
+    """The backend over a feature-track file; writes trajectory.txt, metrics.json. ``init``
+    None: ``gt`` with ground truth, else ``auto``."""
+    init = init or ("gt" if gt_path else "auto")
     config = load_config(config_path or default_config_path())
     tracks = load_tracks(tracks_path)
     imu = check_imu(tracks.imu(), str(tracks_path))
@@ -200,10 +202,12 @@ def open_sequence(path, config: Config) -> Sequence:
     return EurocSequence(path)
 
 
-def run_dataset(dataset, config_path=None, gt_path=None, init="auto", out_dir="out",
+def run_dataset(dataset, config_path=None, gt_path=None, init=None, out_dir="out",
                 show_progress=True) -> Run:
     """Frontend and backend online over an ASL folder or a bag; writes trajectory.txt and
-    metrics.json (with the time split between reading, frontend and backend)."""
+    metrics.json (with the time split between reading, frontend and backend). ``init`` None:
+    ``auto``."""
+    init = init or "auto"
     config = load_config(config_path or default_config_path())
     sequence = open_sequence(dataset, config)
     imu = check_imu(sequence.imu(), sequence.source)

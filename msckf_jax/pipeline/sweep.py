@@ -42,7 +42,7 @@ from msckf_jax.pipeline.consistency import (
     simulated_runs,
 )
 from msckf_jax.pipeline.runs import replay_tracks, run_dataset
-from msckf_jax.sim.trajectory import GENERATED
+from msckf_jax.sim.trajectory import GENERATED, named_trajectory
 
 INITS = ("gt", "static", "auto")
 COLUMNS = ("task", "input", "config", "seed", "ate_rmse_m", "rpe_rmse_m", "wall_s",
@@ -147,14 +147,10 @@ def load_sweep(path) -> list[Task]:
 def _simulated(task: Task, out: Path):
     """The task's simulated flight written to ``out`` as tracks.csv and groundtruth.csv."""
     from msckf_jax.sim.sequence import simulate
-    from msckf_jax.sim.trajectory import trajectory_from_file
     from msckf_jax.sim.writers import write_groundtruth_csv, write_tracks_csv
 
     config = load_config(task.sim_config or default_config_path())
-    if task.simulate in GENERATED:
-        traj = GENERATED[task.simulate](task.duration_s, R_bc=config.camera.R_bc)
-    else:
-        traj = trajectory_from_file(task.simulate, duration_s=task.duration_s)
+    traj = named_trajectory(task.simulate, task.duration_s, config.camera.R_bc)
     sim = simulate(traj, config, seed=task.seed, duration_s=task.duration_s)
     out.mkdir(parents=True, exist_ok=True)
     write_tracks_csv(out / "tracks.csv", sim, config.camera)
@@ -168,12 +164,11 @@ def execute_task(task: Task, out_dir):
     out = Path(out_dir)
     if task.simulate is not None:
         tracks, gt = _simulated(task, out)
-        return replay_tracks(tracks, task.config, gt, task.init or "gt", out, False)
+        return replay_tracks(tracks, task.config, gt, task.init, out, False)
     path = Path(task.path)
-    if path.suffix == ".gz" or path.suffix == ".csv":
-        return replay_tracks(path, task.config, task.gt,
-                             task.init or ("gt" if task.gt else "auto"), out, False)
-    return run_dataset(path, task.config, task.gt, task.init or "auto", out, False)
+    if path.suffix in (".gz", ".csv"):
+        return replay_tracks(path, task.config, task.gt, task.init, out, False)
+    return run_dataset(path, task.config, task.gt, task.init, out, False)
 
 
 def empty_row(task: Task) -> dict:

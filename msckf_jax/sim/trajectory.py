@@ -280,3 +280,11 @@ def slow_flight(duration_s, R_bc=None, speed_m_s=0.3, height_m=1.5, sway_m=0.3,
 
 GENERATED = {"figure8": figure_eight, "circle": circle, "hover": hover, "slow": slow_flight,
              "still_start": still_start}
+
+
+def named_trajectory(name: str, duration_s: float, R_bc=None) -> Trajectory:
+    """One of `GENERATED` by name (``duration_s`` s, camera aligned by ``R_bc``), else a
+    trajectory fitted to the ground-truth file ``name`` (its first ``duration_s`` s)."""
+    if name in GENERATED:
+        return GENERATED[name](duration_s, R_bc=R_bc)
+    return trajectory_from_file(name, duration_s=duration_s)
