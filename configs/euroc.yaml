@@ -50,6 +50,8 @@ filter:
   min_parallax_deg: 0.3     # deg; low-parallax features still constrain the rotation
   max_reprojection_px: 10.0 # px, of any observation of a triangulated feature
   fej: true                 # first-estimate Jacobians: no information along yaw and position
+  gate: hard                # an MSCKF feature beyond the 95 % chi-square quantile: hard
+                            # (rejected) or huber (down-weighted); hard is more accurate here
   max_slam_features: 25     # long tracks kept as landmarks in the state (0: MSCKF only)
   zupt_max_disparity_px: 0.5   # px; a still frame needs this image motion at most, and
   zupt_window_s: 0.2           # s   the IMU means over this window at rest (chi-square test,

@@ -20,6 +20,8 @@ import yaml
 
 from msckf_jax.errors import ConfigError
 
+GATES = ("hard", "huber")  # the values of filter.gate
+
 
 class NoiseParams(NamedTuple):
     """Tunable noise model (every leaf > 0). Densities are continuous-time, per axis."""
@@ -166,6 +168,9 @@ class FilterConfig:
     min_parallax_deg: float  # deg, smallest accepted angle between two observing rays
     max_reprojection_px: float  # px, largest reprojection error of a triangulated observation
     fej: bool  # first-estimate Jacobians (transition and measurement), for consistency
+    gate: str  # beyond the 95 % chi-square quantile an MSCKF feature or zero-velocity update
+    #            is "hard": rejected, or "huber": down-weighted (noise x sqrt(NIS / quantile));
+    #            landmark observations are always gated hard
     max_slam_features: int  # L_max, landmarks kept in the state (SLAM features); 0: none
     zupt_max_disparity_px: float  # px, median feature motion below which a frame may be still
     zupt_window_s: float  # s, IMU samples before a frame that the zero-motion test averages
@@ -195,6 +200,9 @@ class Config:
             raise ValueError("filter.max_clones must be at least 2")
         if self.filter.max_slam_features < 0:
             raise ValueError("filter.max_slam_features must be 0 or more")
+        if self.filter.gate not in GATES:
+            raise ValueError(f"filter.gate must be one of {', '.join(GATES)}, got "
+                             f"{self.filter.gate!r}")
 
 
 def with_filter(config: Config, **changes) -> Config:

@@ -27,7 +27,7 @@ from msckf_jax.core.window import clear_rows, marginalize, record_observations
 class FrameStages(NamedTuple):
     """``on_frame`` in three (unjitted) stages, so that a caller can vary the update size of
     the middle one alone (`msckf_jax.pipeline.replay.bucketed_on_frame`):
-    ``before(state, plan, noise) -> (state, still)`` drops lost landmarks and tries the
+    ``before(state, plan, noise) -> (state, still, nll)`` drops lost landmarks and tries the
     zero-velocity update; ``update(state, plan, noise) -> (state, report)`` is the MSCKF update
     of the plan's rows and the landmarks they initialize; ``after(state, plan, noise, report)
     -> (state, report)`` clears the used rows, re-anchors and marginalizes the leaving clone,
@@ -79,8 +79,8 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
         return jax.lax.cond(  # the filter's tests only where the host saw a still frame
             plan.still,
             lambda s: try_zero_velocity(s, plan.gyro_mean_b, plan.accel_mean_b, plan.window_s,
-                                        noise, gravity, fcfg.zupt_noise_multiplier),
-            lambda s: (s, jnp.bool_(False)), state)
+                                        noise, gravity, fcfg.zupt_noise_multiplier, fcfg.gate),
+            lambda s: (s, jnp.bool_(False), jnp.zeros(())), state)
 
     def update(state: FilterState, plan: FramePlan, noise):
         if plan.update_rows.shape[0] == 0:
@@ -99,7 +99,7 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
             dof=jnp.sum(jnp.where(rep.accepted, rep.dof, 0)),
             nis_all=jnp.sum(jnp.where(triangulated, rep.nis, 0.0)),
             dof_all=jnp.sum(jnp.where(triangulated, rep.dof, 0)),
-            logdet=jnp.sum(jnp.where(rep.accepted, rep.logdet, 0.0)),
+            nll=jnp.sum(rep.nll),
         )
 
     def after(state: FilterState, plan: FramePlan, noise, report: FrameReport):
@@ -111,15 +111,17 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
         state = record_observations(state, plan.slot, plan.xy, plan.seen)
         if L > 0:
             sigma2 = (noise.pixel_noise / focal) ** 2
-            state, used, nis, logdet = slam.update(state, plan.slot, plan.landmark_xy,
-                                                   plan.landmark_seen, sigma2, fcfg.fej)
-            report = report._replace(slam_used=jnp.sum(used), slam_nis=nis, slam_logdet=logdet,
+            state, used, nis, nll = slam.update(state, plan.slot, plan.landmark_xy,
+                                                plan.landmark_seen, sigma2, fcfg.fej)
+            report = report._replace(slam_used=jnp.sum(used), slam_nis=nis,
+                                     nll=report.nll + nll,
                                      landmarks=jnp.sum(state.landmarks.valid))
         return state, report
 
     def on_frame(state: FilterState, plan: FramePlan, noise):
-        state, still = before(state, plan, noise)
+        state, still, zupt_nll = before(state, plan, noise)
         state, report = update(state, plan, noise)
-        return after(state, plan, noise, report._replace(still=still))
+        return after(state, plan, noise, report._replace(still=still,
+                                                         nll=report.nll + zupt_nll))
 
     return Filter(init, jax.jit(propagate), jax.jit(on_frame), FrameStages(before, update, after))

@@ -15,6 +15,11 @@ import jax.numpy as jnp
 def inv_spd(A):
     """Inverse of a small (2x2, 3x3) symmetric positive-definite matrix: its Cholesky factor
     ``L`` and ``L^-1`` written out entry by entry, ``A^-1 = L^-T L^-1`` (backward stable)."""
+    return inv_logdet_spd(A)[0]
+
+
+def inv_logdet_spd(A):
+    """`inv_spd` of ``A`` and ``log det A = 2 sum log diag L``."""
     n = A.shape[-1]
     L = {}
     for j in range(n):
@@ -28,7 +33,7 @@ def inv_spd(A):
             W[i, j] = -sum(L[i, k] * W[k, j] for k in range(j, i)) * W[i, i]
     zero = jnp.zeros_like(A[0, 0])
     W = jnp.stack([jnp.stack([W.get((i, j), zero) for j in range(n)]) for i in range(n)])
-    return W.T @ W
+    return W.T @ W, 2.0 * sum(jnp.log(L[j, j]) for j in range(n))
 
 
 def spd_quadratic_logdet(A, y):

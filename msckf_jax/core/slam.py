@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from msckf_jax.core.geometry import quat_to_rot, skew
-from msckf_jax.core.linalg import inv_spd
+from msckf_jax.core.linalg import inv_logdet_spd
 from msckf_jax.core.state import (
     CLONE_DIM,
     CORE_DIM,
@@ -43,6 +43,7 @@ from msckf_jax.core.update import (
     chi2_quantile_95,
     project,
     projection_jacobian,
+    robust_nll,
 )
 
 
@@ -253,8 +254,11 @@ def drop(state: FilterState, mask) -> FilterState:
 def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
     """EKF update with this frame's observations ``xy`` (L, 2) (normalized image units) of the
     landmarks where ``seen`` (L,), by the clone in window ``slot``; each observation gated at
-    the 95 % chi-square (2 dof) quantile alone. Returns (state, used (L,) bool, and the NIS
-    and log det S of the fused observations together)."""
+    the 95 % chi-square (2 dof) quantile alone, always hard: a landmark stays in the state, so
+    a down-weighted outlier (``filter.gate: huber``) would pull at it frame after frame (on
+    the real V1_01 tracks the replay diverged). Returns (state, used (L,) bool, the NIS of the
+    fused observations together, and the summed `robust_nll` of every seen landmark's own
+    innovation, gated or not)."""
     c, lm = state.clones, state.landmarks
     N, L = c.valid.shape[0], lm.valid.shape[0]
     active = lm.valid & seen
@@ -287,8 +291,11 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
          + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_A], blocks.H_A)
          + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_l], blocks.H_lam))  # (L, 2, L, 2)
     S_own = jnp.einsum("lklj->lkj", S) + sigma2 * jnp.eye(2)
-    nis = jnp.einsum("lk,lkj,lj->l", blocks.r, jax.vmap(inv_spd)(S_own), blocks.r)
-    used = active & (nis < chi2_quantile_95(2))
+    S_own_inv, logdet_own = jax.vmap(inv_logdet_spd)(S_own)
+    nis = jnp.einsum("lk,lkj,lj->l", blocks.r, S_own_inv, blocks.r)
+    threshold = chi2_quantile_95(2)
+    used = active & (nis < threshold)
+    nll = jnp.sum(jnp.where(active, robust_nll(nis, logdet_own, 2), 0.0))
 
     def fuse(state):
         w = used.astype(P.dtype)
@@ -301,13 +308,9 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
                                                lower=True)
         W, u = Wu[:, :n], Wu[:, n]
         P_new = P - W.T @ W
-        # the rows not fused have S = sigma2 I: drop their sigma2 from log det S
-        logdet = (2.0 * jnp.sum(jnp.log(jnp.diagonal(C)))
-                  - 2.0 * jnp.sum(1.0 - w) * jnp.log(sigma2))
         state = apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), W.T @ u)
-        return state, u @ u, logdet
+        return state, u @ u
 
-    zero = jnp.zeros((), P.dtype)
-    state, nis_joint, logdet = jax.lax.cond(jnp.any(used), fuse, lambda s: (s, zero, zero),
-                                            state)
-    return state, used, nis_joint, logdet
+    state, nis_joint = jax.lax.cond(jnp.any(used), fuse,
+                                    lambda s: (s, jnp.zeros((), P.dtype)), state)
+    return state, used, nis_joint, nll

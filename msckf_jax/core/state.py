@@ -140,10 +140,11 @@ class FrameReport(NamedTuple):
     nis_all: jnp.ndarray  # () summed NIS of every triangulated feature, gated ones too
     dof_all: jnp.ndarray  # () their summed degrees of freedom
     still: jnp.ndarray  # () bool, a zero-velocity update was applied
-    logdet: jnp.ndarray  # () summed log det S0 of the fused features (normalized image units)
-    slam_used: jnp.ndarray  # () landmark observations fused (2 dof each)
-    slam_nis: jnp.ndarray  # () their NIS (jointly, as fused)
-    slam_logdet: jnp.ndarray  # () log det of their innovation covariance (normalized units)
+    slam_used: jnp.ndarray  # () landmark observations inside the gate (2 dof each)
+    slam_nis: jnp.ndarray  # () NIS of the fused observations (jointly, as fused)
+    nll: jnp.ndarray  # () nats, summed `robust_nll` over a support that no gate decides:
+    #   every triangulated feature, every seen landmark, the zero-velocity pseudo-measurement
+    #   of a frame the host found still (normalized image units)
     landmarks: jnp.ndarray  # () landmarks in the state after the frame
 
 

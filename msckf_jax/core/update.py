@@ -1,8 +1,11 @@
 """MSCKF measurement update, eq (32)-(36) and DESIGN.md section 2 step 7.
 
 For each feature: residuals ``r = z - z_hat`` and Jacobians ``H_x`` (2x6 per observing clone)
-and ``H_f``; projection on the left null space of ``H_f`` (``2M - 3`` rows); a chi-square gate
-at 95 %. The accepted features are fused in information form: with ``A = sum H0^T H0 / s^2``
+and ``H_f``; projection on the left null space of ``H_f`` (``2M - 3`` rows); a chi-square test
+at 95 % that rejects a feature beyond it (``filter.gate: hard``) or down-weights it (``huber``: its
+noise inflated by ``sqrt(NIS / c)``, the IRLS weight of Huber's cost on the Mahalanobis norm,
+continuous in the noise, so a gradient sees the features an overconfident filter gates). The
+features are fused in information form: with ``A = sum H0^T H0 / s^2``
 and ``b = sum H0^T r0 / s^2`` the update ``dx = (I + P A)^-1 P b``, ``P+ = (I + P A)^-1 P``
 (symmetrized) equals the Kalman update of the stacked projected rows (the QR-compressed one),
 needs no inverse of P (empty slots are zero), and never forms the stacked rows. Because each
@@ -10,13 +13,15 @@ needs no inverse of P (empty slots are zero), and never forms the stacked rows. 
 with ``F = H_f^T H_f`` (3x3) costs O(N^2) per feature. No QR; why: see `linalg`.
 """
 
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from msckf_jax.config import GATES
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_normalize, quat_to_rot, skew
-from msckf_jax.core.linalg import inv_spd, spd_quadratic_logdet
+from msckf_jax.core.linalg import inv_logdet_spd, inv_spd, spd_quadratic_logdet
 from msckf_jax.core.state import (
     BA,
     BG,
@@ -34,6 +39,7 @@ from msckf_jax.core.state import (
 )
 from msckf_jax.core.triangulate import OK, triangulate
 
+LOG_2PI = math.log(2.0 * math.pi)
 Z95 = 1.6448536269514722  # standard normal 95 % quantile
 Z975 = 1.959963984540054  # standard normal 97.5 % quantile
 
@@ -64,7 +70,7 @@ class UpdateReport(NamedTuple):
     accepted: jnp.ndarray  # (K,) bool, passed triangulation and the gate
     nis: jnp.ndarray  # (K,) normalized innovation squared of the projected residual
     dof: jnp.ndarray  # (K,) 2M - 3
-    logdet: jnp.ndarray  # (K,) log det of the dof x dof covariance of r0 (0 where unusable)
+    nll: jnp.ndarray  # (K,) `robust_nll` of each usable feature (nats; 0 where unusable)
 
 
 def chi2_quantile(dof, z):
@@ -77,6 +83,31 @@ def chi2_quantile(dof, z):
 def chi2_quantile_95(dof):
     """95 % quantile of chi-square with ``dof`` degrees of freedom (Wilson-Hilferty)."""
     return chi2_quantile(dof, Z95)
+
+
+def robust_weight(nis, threshold, gate: str):
+    """Weight (0..1) of a measurement's information given its NIS: ``hard``, 1 below
+    ``threshold`` and 0 beyond; ``huber``, 1 below and ``sqrt(threshold / nis)`` beyond (the
+    IRLS weight of `huber_cost`; its noise covariance divided by the weight)."""
+    if gate == "hard":
+        return (nis < threshold).astype(jnp.float64)
+    if gate == "huber":
+        return jnp.where(nis < threshold, 1.0, jnp.sqrt(threshold / jnp.maximum(nis, threshold)))
+    raise ValueError(f"unknown gate {gate!r}: expected one of {GATES}")
+
+
+def huber_cost(nis, threshold):
+    """Huber's cost of a Mahalanobis norm: ``nis`` below ``threshold``, ``2 sqrt(threshold
+    nis) - threshold`` beyond (continuous, with a continuous derivative)."""
+    return jnp.where(nis < threshold, nis,
+                     2.0 * jnp.sqrt(threshold * jnp.maximum(nis, threshold)) - threshold)
+
+
+def robust_nll(nis, logdet, dof):
+    """``0.5 (huber_cost(NIS) + log det S + dof log 2 pi)`` (nats): the negative
+    log-likelihood of an innovation with a Huber tail beyond the 95 % chi-square quantile, so
+    that an outlier costs in proportion to its norm, not its square."""
+    return 0.5 * (huber_cost(nis, chi2_quantile_95(dof)) + logdet + dof * LOG_2PI)
 
 
 def project(p_c):
@@ -186,8 +217,9 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     info, vec, nis, logdet, F_inv, B = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(
         blocks)
     dof = 2 * jnp.sum(obs, axis=1) - 3
-    accepted = usable & (nis < chi2_quantile_95(dof))
-    weight = jnp.where(accepted, 1.0 / sigma2, 0.0)
+    threshold = chi2_quantile_95(dof)
+    accepted = usable & (nis < threshold)
+    weight = jnp.where(usable, robust_weight(nis, threshold, fcfg.gate), 0.0) / sigma2
     A_cc = jnp.einsum("k,kij->ij", weight, info)
     b_c = jnp.einsum("k,ki->i", weight, vec)
     state, dx = _information_update(state, A_cc, b_c)
@@ -195,8 +227,9 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     logdet = logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
     gain = F_inv @ B
     points = PointInit(p_f_n - gain @ dx[window], p_f_n, gain, sigma2 * F_inv, accepted)
+    nll = jnp.where(usable, robust_nll(nis, logdet, dof), 0.0)
     return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof,
-                               jnp.where(usable, logdet, 0.0)), points
+                               nll), points
 
 
 def _information_update(state: FilterState, A_cc, b_c):
@@ -278,12 +311,15 @@ def zero_motion_test(state: FilterState, gyro_mean_b, accel_mean_b, window_s, no
 
 
 def try_zero_velocity(state: FilterState, gyro_mean_b, accel_mean_b, window_s, noise,
-                      gravity: float, multiplier: float):
-    """`zero_velocity_update` if `zero_motion_test` passes; returns (state, applied)."""
+                      gravity: float, multiplier: float, gate: str = "hard"):
+    """`zero_velocity_update` if `zero_motion_test` passes; returns (state, applied, and the
+    `robust_nll` of the zero-velocity innovation, whether applied or not)."""
     still, _ = zero_motion_test(state, gyro_mean_b, accel_mean_b, window_s, noise, gravity,
                                 multiplier)
-    return jax.lax.cond(still, lambda s: zero_velocity_update(s, noise),
-                        lambda s: (s, jnp.bool_(False)), state)
+    nll = robust_nll(*_zero_velocity_innovation(state, noise)[2:], 3)
+    state, applied = jax.lax.cond(still, lambda s: zero_velocity_update(s, noise, gate),
+                                  lambda s: (s, jnp.bool_(False)), state)
+    return state, applied, nll
 
 
 def zero_velocity_jacobian(n: int):
@@ -291,18 +327,28 @@ def zero_velocity_jacobian(n: int):
     return jnp.zeros((3, n)).at[:, VEL].set(-jnp.eye(3))
 
 
-def zero_velocity_update(state: FilterState, noise):
-    """Pseudo-measurement ``v_n = 0`` (std ``noise.zupt_sigma_velocity``), Joseph form, gated
-    at the 95 % chi-square (3 dof) quantile. Returns (state, applied).
+def _zero_velocity_innovation(state: FilterState, noise):
+    """``r = -v_n`` (3,), its noise ``R`` (3x3), NIS and log det S of the pseudo-measurement."""
+    r = -state.nav.v_n
+    R = noise.zupt_sigma_velocity**2 * jnp.eye(3)
+    S_inv, logdet = inv_logdet_spd(state.P[VEL, VEL] + R)
+    return r, R, r @ S_inv @ r, logdet
+
+
+def zero_velocity_update(state: FilterState, noise, gate: str = "hard"):
+    """Pseudo-measurement ``v_n = 0`` (std ``noise.zupt_sigma_velocity``), Joseph form, tested
+    at the 95 % chi-square (3 dof) quantile with `robust_weight` (``gate``: rejected beyond it,
+    or its noise inflated). Returns (state, applied).
 
     ``r = 0 - v_est = -dv + n`` since ``v_true = v_est - dv``, so ``H = -I`` on the velocity.
     """
     P = state.P
     H = zero_velocity_jacobian(P.shape[0])
-    r = -state.nav.v_n
-    R = noise.zupt_sigma_velocity**2 * jnp.eye(3)
+    r, R, nis, _ = _zero_velocity_innovation(state, noise)
+    weight = robust_weight(nis, chi2_quantile_95(3), gate)
+    applied = weight > 0
+    R = R / jnp.maximum(weight, 1e-12)
     S_inv = inv_spd(H @ P @ H.T + R)
-    applied = r @ S_inv @ r < chi2_quantile_95(3)
     K = (S_inv @ (H @ P)).T
     I_KH = jnp.eye(P.shape[0]) - K @ H
     P_new = I_KH @ P @ I_KH.T + K @ R @ K.T

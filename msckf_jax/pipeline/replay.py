@@ -187,12 +187,13 @@ def bucketed_on_frame(filt: Filter, K: int):
             state, _map_update_fields(plan, lambda x: x[:size]), noise)
 
     def on_frame(state, plan: FramePlan, noise):
-        state, still = before(state, plan, noise)
+        state, still, zupt_nll = before(state, plan, noise)
         n = jnp.sum(plan.update_valid)
         index = jnp.searchsorted(jnp.asarray(sizes), n)  # the smallest size >= n
         state, report = jax.lax.switch(index, [branch(size) for size in sizes], state, plan,
                                        noise)
-        return after(state, plan, noise, report._replace(still=still))
+        return after(state, plan, noise, report._replace(still=still,
+                                                         nll=report.nll + zupt_nll))
 
     return on_frame
 

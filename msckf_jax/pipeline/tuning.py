@@ -1,25 +1,41 @@
 """Gradient-based noise tuning through the compiled replay, and ``msckf-jax tune``.
 
-Losses of a `ReplayResult` (both differentiable with respect to every `NoiseParams` leaf,
-through propagation, triangulation, projection and update; masks and gating decisions are
-booleans, hence constants to the gradient):
+Losses of a `ReplayResult`, differentiable with respect to every `NoiseParams` leaf through
+propagation, triangulation, projection and update:
 
 * supervised, `trajectory_loss`: mean squared position error (m^2) against ground truth at the
   frame times, from a ground-truth start (no alignment), plus optionally a weighted squared
   orientation error (rad^2, ``4 (1 - <q, q_gt>^2)``, the squared angle to second order);
-* self-supervised, `nll_loss`: negative log-likelihood of the fused innovations,
-  ``0.5 (NIS + log det S + dof log 2 pi)`` summed over the MSCKF features (their projected
-  innovations) and the landmark observations, per frame (nats).
+* self-supervised, `nll_loss`: negative log-likelihood per frame (nats) of the innovations
+  over a support that no gate decides (the same features whatever the parameters, so losses
+  compare across steps): every triangulated MSCKF feature (its projected innovation), every
+  seen landmark, the zero-velocity pseudo-measurement of every frame the host found still;
+  each ``0.5 (huber_cost(NIS) + log det S + dof log 2 pi)`` (`msckf_jax.core.update`), so a
+  gated outlier costs in proportion to its norm and still has a gradient.
 
-`tune` runs Adam on the log-parameters (positive by construction) with a cosine schedule.
-`tune_tracks` tunes on a feature-track file. The helpers at the end (`prepared`, `replay_ate`,
-`scaled`, `log_distance`) serve the tuning experiments of ``msckf-jax tune-study`` and
-notebook 03: every replay there starts from the ground-truth state at its first frame.
+The replay a loss differentiates runs the configuration with ``filter.gate: huber``
+(`differentiable`): a feature beyond the 95 % quantile is down-weighted, not dropped, so the
+trajectory depends continuously on the noise, and a filter that starts overconfident (every
+feature gated by the hard gate, a constant to the gradient, and the filter lost) stays on
+track and has a gradient. The tuned noise is evaluated and written for the configuration as it
+is (its own gate). (A straight-through estimate instead, the hard gate's value with Huber's
+derivative, was measured and dropped: from every value 0.1x on the real tracks the hard
+filter is lost, and neither loss improved on its start in 60 steps.)
+
+Start state and covariance: a replay starts from the ground-truth state at its first frame
+(`prepared`; the filter's own static start without ground truth) with the initial covariance
+of the ``init_sigma_*`` parameters, which are tuned with the rest (all 13 leaves by default).
+Tuned from a ground-truth start they shrink toward that start's (zero) error; were they held
+at the datasheet's, a larger process noise would compensate for the too-wide prior.
+
+`tune` runs Adam on the log-parameters (positive by construction) with a cosine schedule, the
+loss averaged over a batch of sequences (`lax.map`). `tune_tracks` tunes on feature-track
+files cut into segments, with a train / held-out split. The helpers at the end (`prepared`,
+`replay_ate`, `scaled`, `log_distance`) serve ``msckf-jax tune-study`` and notebook 03.
 """
 
 import dataclasses
 import functools
-import math
 import sys
 from typing import NamedTuple
 
@@ -29,7 +45,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from msckf_jax.config import Config, NoiseParams, default_config_path, load_config
+from msckf_jax.config import Config, NoiseParams, default_config_path, load_config, with_filter
 from msckf_jax.core.state import NavState
 from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth, poses
 from msckf_jax.datasets.sequence import check_imu
@@ -38,11 +54,21 @@ from msckf_jax.errors import InputError
 from msckf_jax.pipeline.evaluation import associate, ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at, start_state
 from msckf_jax.pipeline.planning import imu_frame_times
-from msckf_jax.pipeline.replay import PaddedSequence, ReplayResult, prepare, replay, replay_program
+from msckf_jax.pipeline.replay import (
+    PaddedSequence,
+    ReplayResult,
+    prepare,
+    replay,
+    replay_program,
+    slice_tracks,
+    stack,
+    stack_sequences,
+)
 
-LOG_2PI = math.log(2.0 * math.pi)
 SENSOR_NOISE = ("gyro_noise_density", "accel_noise_density", "gyro_drift_noise",
                 "accel_bias_noise", "pixel_noise")
+# every noise and sigma value: all but the correlation times
+NOISE_AND_SIGMA = tuple(n for n in NoiseParams._fields if not n.startswith("tau"))
 
 
 class Reference(NamedTuple):
@@ -80,11 +106,9 @@ def trajectory_loss(result: ReplayResult, ref: Reference, orientation_weight=0.0
 
 
 def nll_loss(result: ReplayResult):
-    """Negative log-likelihood of the fused innovations (MSCKF features and landmark
-    observations) per frame (nats)."""
-    r = result.reports
-    return 0.5 * jnp.mean(r.nis + r.logdet + r.dof * LOG_2PI
-                          + r.slam_nis + r.slam_logdet + 2 * r.slam_used * LOG_2PI)
+    """Robust negative log-likelihood of the innovations per frame (nats; `FrameReport.nll`:
+    every triangulated feature, seen landmark and still frame, gated or not)."""
+    return jnp.mean(result.reports.nll)
 
 
 def to_log(noise: NoiseParams) -> NoiseParams:
@@ -111,12 +135,17 @@ def loss_data(padded: PaddedSequence, nav0: NavState, gt: GroundTruth | None = N
     return LossData(padded, nav0, None if gt is None else reference_at(gt, np.asarray(padded.t)))
 
 
+def differentiable(config: Config) -> Config:
+    """``config`` as a loss replays it: ``filter.gate: huber`` (see the module docstring)."""
+    return with_filter(config, gate="huber")
+
+
 def loss_function(kind: str, config: Config, orientation_weight: float = 0.0):
     """``(noise, data: LossData) -> loss`` of one replay; ``kind`` "ate" (the data need a
     ``ref``) or "nll". Cached: the same object for the same static settings."""
     if kind not in ("ate", "nll"):
         raise ValueError(f"unknown loss {kind!r}: expected 'ate' or 'nll'")
-    return _loss_function(kind, replay_program(config), orientation_weight)
+    return _loss_function(kind, replay_program(differentiable(config)), orientation_weight)
 
 
 @functools.lru_cache(maxsize=16)
@@ -127,23 +156,39 @@ def _loss_function(kind: str, program, orientation_weight: float):
     return lambda noise, d: nll_loss(program(noise, d.padded, d.nav0))
 
 
+def batch_data(data: list[LossData]) -> LossData:
+    """Sequences of one frame count stacked on a leading axis (widened to common IMU and
+    update widths), for `tune`."""
+    padded = stack_sequences([d.padded for d in data])
+    return LossData(padded, stack([d.nav0 for d in data]),
+                    None if data[0].ref is None else stack([d.ref for d in data]))
+
+
 @functools.lru_cache(maxsize=16)
 def _value_and_grad(loss, free: tuple):
-    """Jitted value and gradient of ``loss`` in the log-parameters; the leaves where ``free``
-    is False are held (no gradient)."""
-    def of_log(theta, data):
+    """Jitted value and gradient, in the log-parameters, of ``loss`` averaged over a batch
+    (`batch_data`, one sequence after another: `lax.map`); the leaves where ``free`` is False
+    are held (no gradient)."""
+    def of_log(theta, batch):
         held = NoiseParams(*(x if f else jax.lax.stop_gradient(x) for x, f in zip(theta, free)))
-        return loss(from_log(held), data)
+        noise = from_log(held)
+        return jnp.mean(jax.lax.map(lambda d: loss(noise, d), batch))
 
     return jax.jit(jax.value_and_grad(of_log))
 
 
-def tune(loss, data, noise0: NoiseParams, steps=100, learning_rate=0.05, names=None,
+STEPS = 60  # the defaults of `tune` and ``msckf-jax tune``: from 10x and 0.1x off
+LEARNING_RATE = 0.15
+
+
+def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RATE, names=None,
          progress=False) -> TuneResult:
-    """Minimize ``loss(noise, data)`` with Adam on the logs of the parameters in ``names``
-    (default: all), cosine-decayed learning rate (per step, in log units). Non-finite losses
+    """Minimize ``loss(noise, data)`` averaged over ``data`` (one `LossData`, or a list of
+    them of one frame count) with Adam on the logs of the parameters in ``names`` (default:
+    all), cosine-decayed learning rate (per step, in log units, to a tenth). Non-finite losses
     and gradients (a diverged replay) are skipped. Returns the best parameters seen. Compiled
     once per (loss, names, data shapes)."""
+    batch = batch_data([data] if isinstance(data, LossData) else list(data))
     names = NoiseParams._fields if names is None else tuple(names)
     value_and_grad = _value_and_grad(loss, tuple(n in names for n in NoiseParams._fields))
     schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.1)
@@ -153,7 +198,7 @@ def tune(loss, data, noise0: NoiseParams, steps=100, learning_rate=0.05, names=N
     losses, best = [], (np.inf, theta)
     with tqdm(total=steps, unit="step", disable=not progress, file=sys.stderr) as bar:
         for _ in range(steps):
-            value, grad = value_and_grad(theta, data)
+            value, grad = value_and_grad(theta, batch)
             value = float(value)
             losses.append(value)
             finite = np.isfinite(value) and all(np.all(np.isfinite(g))
@@ -167,32 +212,6 @@ def tune(loss, data, noise0: NoiseParams, steps=100, learning_rate=0.05, names=N
             bar.update()
     noise = NoiseParams(*(float(x) for x in from_log(best[1])))
     return TuneResult(noise, np.asarray(losses), best[0])
-
-
-class TunedConfig(NamedTuple):
-    """Outcome of `tune_tracks`."""
-
-    config: Config  # the starting configuration with the tuned noise
-    result: TuneResult
-
-
-def tune_tracks(tracks_path, loss_kind: str, gt_path=None, config_path=None, steps=100,
-                learning_rate=0.05, progress=True) -> TunedConfig:
-    """Tune the noise of ``config_path`` (default EuRoC) on a feature-track file. The start is
-    the ground truth at the first frame when ``gt_path`` is given, else static."""
-    config = load_config(config_path or default_config_path())
-    tracks = load_tracks(tracks_path)
-    imu = check_imu(tracks.imu(), str(tracks_path))
-    gt = load_groundtruth(gt_path) if gt_path else None
-    if loss_kind == "ate" and gt is None:
-        raise InputError("--loss ate needs ground truth (--gt)")
-    init = "gt" if gt is not None else "static"
-    nav0 = start_state(init, imu, float(imu_frame_times(tracks.frame_t, config)[0]), gt,
-                       gt_path, config).nav
-    data = loss_data(prepare(tracks, config, nav0), nav0, gt)
-    result = tune(loss_function(loss_kind, config), data, config.noise, steps, learning_rate,
-                  progress=progress)
-    return TunedConfig(dataclasses.replace(config, noise=result.noise), result)
 
 
 class Split(NamedTuple):
@@ -215,6 +234,81 @@ def replay_ate(noise, split: Split, config: Config) -> float:
     if not np.all(np.isfinite(p_n)):
         return float("inf")
     return ate_rmse(poses(np.asarray(split.data.padded.t), p_n, np.asarray(out.q_nb)), split.gt)
+
+
+def mean_ate(noise, splits: list[Split], config: Config) -> float:
+    """Mean over ``splits`` of `replay_ate` (m)."""
+    return float(np.mean([replay_ate(noise, split, config) for split in splits]))
+
+
+def segments(tracks: TrackSequence, gt: GroundTruth, config: Config, frames: int) -> list[Split]:
+    """``tracks`` cut into consecutive segments of ``frames`` frames (the rest dropped; all of
+    them as one when shorter), each `prepared` from the ground truth at its first frame."""
+    t = tracks.frame_t
+    n = min(frames, len(t))
+    return [prepared(slice_tracks(tracks, t[k], t[k + n - 1]), gt, config)
+            for k in range(0, len(t) - n + 1, n)]
+
+
+class TunedConfig(NamedTuple):
+    """Outcome of `tune_tracks`."""
+
+    config: Config  # the starting configuration with the tuned noise
+    result: TuneResult
+    ate: dict | None  # mean SE(3)-aligned ATE (m) of the train and held-out segments, before
+    #                   and after ("train_before", ...); None without ground truth
+    segments: tuple[int, int]  # segments tuned on, held out
+
+
+def tune_tracks(tracks_paths, loss_kind: str, gt_paths=(), config_path=None, steps=STEPS,
+                learning_rate=LEARNING_RATE, segment_s=10.0, held_out=1,
+                progress=True) -> TunedConfig:
+    """Tune the noise of ``config_path`` (default EuRoC) on feature-track files. With ground
+    truth (one file per track file) each file is cut into segments of ``segment_s`` seconds
+    (the first file's frame rate sets the frame count; 0: whole files), each replayed from the
+    ground truth at its first frame; the last ``held_out`` segments of each file are held
+    out, and the ATE of both parts is reported before and after. Without ground truth (NLL
+    only): one file, replayed whole from the static start."""
+    config = load_config(config_path or default_config_path())
+    tracks = [load_tracks(path) for path in tracks_paths]
+    for path, seq in zip(tracks_paths, tracks):
+        check_imu(seq.imu(), str(path))
+    if gt_paths and len(gt_paths) != len(tracks):
+        raise InputError(f"{len(tracks)} track files but {len(gt_paths)} ground-truth files: "
+                         "give one --gt per track file")
+    loss = loss_function(loss_kind, config)
+    if not gt_paths:
+        if loss_kind == "ate":
+            raise InputError("--loss ate needs ground truth (--gt)")
+        if len(tracks) > 1:
+            raise InputError("several track files need their ground truth (--gt), to start "
+                             "each segment")
+        imu = tracks[0].imu()
+        nav0 = start_state("static", imu, float(imu_frame_times(tracks[0].frame_t, config)[0]),
+                           None, None, config).nav
+        data = loss_data(prepare(tracks[0], config, nav0), nav0)
+        result = tune(loss, data, config.noise, steps, learning_rate, progress=progress)
+        return TunedConfig(dataclasses.replace(config, noise=result.noise), result, None, (1, 0))
+    rate = 1.0 / float(np.median(np.diff(tracks[0].frame_t)))
+    frames = len(tracks[0].frame_t) if segment_s <= 0 else max(int(round(segment_s * rate)), 2)
+    train, test = [], []
+    for path, seq, gt_path in zip(tracks_paths, tracks, gt_paths):
+        cut = segments(seq, load_groundtruth(gt_path), config, frames)
+        if len(cut) <= held_out:
+            raise InputError(f"{path}: {len(cut)} segment(s) of {frames} frames, none left to "
+                             f"tune on after holding out {held_out}; shorten --segment-s or "
+                             "lower --held-out")
+        train += cut[:len(cut) - held_out]
+        test += cut[len(cut) - held_out:]
+    result = tune(loss, [s.data for s in train], config.noise, steps, learning_rate,
+                  progress=progress)
+    ate = {"train_before": mean_ate(config.noise, train, config),
+           "train_after": mean_ate(result.noise, train, config)}
+    if test:
+        ate |= {"held_out_before": mean_ate(config.noise, test, config),
+                "held_out_after": mean_ate(result.noise, test, config)}
+    return TunedConfig(dataclasses.replace(config, noise=result.noise), result, ate,
+                       (len(train), len(test)))
 
 
 def scaled(noise: NoiseParams, names, factor: float) -> NoiseParams:

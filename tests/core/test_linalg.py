@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from msckf_jax.core.linalg import inv_spd, spd_quadratic_logdet
+from msckf_jax.core.linalg import inv_logdet_spd, inv_spd, spd_quadratic_logdet
 from msckf_jax.core.update import FeatureBlocks, _null_space_terms
 from tests.helpers import null_space_rows
 
@@ -26,6 +26,8 @@ def test_small_spd_inverses(cond):
             ref = np.linalg.inv(A)
             err = np.max(np.abs(np.asarray(inv_spd(A)) - ref)) / np.max(np.abs(ref))
             assert err < 1e-15 * cond * 10, (n, cond, err)
+            logdet = float(inv_logdet_spd(A)[1])
+            assert abs(logdet - np.linalg.slogdet(A)[1]) < 1e-14 * cond * max(1.0, abs(logdet))
 
 
 @pytest.mark.parametrize("cond", [1.0, 1e6])

@@ -14,7 +14,7 @@ from msckf_jax.core import slam
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot
 from msckf_jax.core.state import CLONE_DIM, CORE_DIM, clone_index
 from msckf_jax.core.triangulate import OK, triangulate
-from msckf_jax.core.update import feature_blocks, msckf_update
+from msckf_jax.core.update import chi2_quantile_95, feature_blocks, msckf_update
 from tests.helpers import assert_jacobian, window_state
 
 FOCAL = 458.0
@@ -227,6 +227,20 @@ def test_delayed_initialization_equals_joint_kalman_update(config):
     assert not np.any(np.asarray(out.P)[n0:n0 + 3])  # slot 0 stays empty
 
 
+def _landmark_kalman(state, b, slot, sigma2):
+    """The textbook Kalman update of one landmark observation (blocks ``b``, landmark slot 0,
+    anchored in clone 1): ``H``, ``S``, ``K`` and ``P+``."""
+    n, L = state.P.shape[0], state.landmarks.valid.shape[0]
+    H = np.zeros((2, n))
+    H[:, clone_index(slot):clone_index(slot) + CLONE_DIM] += b.H_c
+    H[:, clone_index(1):clone_index(1) + CLONE_DIM] += b.H_A
+    H[:, n - 3 * L:n - 3 * L + 3] = b.H_lam
+    P = np.asarray(state.P)
+    S = H @ P @ H.T + sigma2 * np.eye(2)
+    K = P @ H.T @ np.linalg.inv(S)
+    return H, S, K, P - K @ S @ K.T
+
+
 def test_landmark_update_equals_kalman_and_gates_an_outlier(config):
     rng = np.random.default_rng(8)
     N, L, slot = 5, 2, 3
@@ -238,30 +252,34 @@ def test_landmark_update_equals_kalman_and_gates_an_outlier(config):
     z = p_c[:2] / p_c[2] + 0.5 / FOCAL
     sigma2 = (1.0 / FOCAL) ** 2
     xy, seen = jnp.zeros((L, 2)).at[0].set(z), jnp.array([True, True])  # slot 1 is empty
-    out, used, nis, logdet = slam.update(state, slot, xy, seen, sigma2, fej=False)
+    out, used, nis, nll = slam.update(state, slot, xy, seen, sigma2, fej=False)
     assert np.array_equal(np.asarray(used), [True, False]) and float(nis) > 0
     b = slam.landmark_blocks(z, lam, c.q_nc[1], c.p_nc[1], c.q_nc[slot], c.p_nc[slot])
     n = state.P.shape[0]
-    H = np.zeros((2, n))
-    H[:, clone_index(slot):clone_index(slot) + CLONE_DIM] += b.H_c
-    H[:, clone_index(1):clone_index(1) + CLONE_DIM] += b.H_A
-    H[:, n - 3 * L:n - 3 * L + 3] = b.H_lam
     P = np.asarray(state.P)
-    S = H @ P @ H.T + sigma2 * np.eye(2)
-    K = P @ H.T @ np.linalg.inv(S)
-    P_ref = P - K @ S @ K.T
+    H, S, K, P_ref = _landmark_kalman(state, b, slot, sigma2)
     assert np.abs(np.asarray(out.P) - P_ref).max() < 1e-10 * np.abs(P_ref).max()
     r = np.asarray(b.r)
     assert abs(float(nis) - r @ np.linalg.solve(S, r)) < 1e-9
-    assert abs(float(logdet) - np.linalg.slogdet(S)[1]) < 1e-9
+    # the Gaussian negative log-likelihood of the innovation (inside the gate: no Huber tail)
+    expected_nll = 0.5 * (r @ np.linalg.solve(S, r) + np.linalg.slogdet(S)[1]
+                          + 2 * np.log(2 * np.pi))
+    assert abs(float(nll) - expected_nll) < 1e-9
     lam_ref = np.asarray(lam) - (K @ r)[n - 3 * L:n - 3 * L + 3]
     assert np.abs(np.asarray(out.landmarks.lam[0]) - lam_ref).max() < 1e-12
     # 50 px off: gated, nothing changes
     far = xy.at[0].add(50.0 / FOCAL)
-    out, used, nis, _ = slam.update(state, slot, far, seen, sigma2, fej=False)
+    out, used, nis, nll = slam.update(state, slot, far, seen, sigma2, fej=False)
     assert not np.any(np.asarray(used)) and float(nis) == 0.0
     assert np.abs(np.asarray(out.P) - P).max() < 1e-18 and np.array_equal(out.landmarks.lam,
                                                                           state.landmarks.lam)
+    # its likelihood still counts, with Huber's linear tail
+    b = slam.landmark_blocks(far[0], lam, c.q_nc[1], c.p_nc[1], c.q_nc[slot], c.p_nc[slot])
+    own = np.asarray(b.r) @ np.linalg.solve(S, np.asarray(b.r))
+    threshold = float(chi2_quantile_95(2))
+    assert own > 10 * threshold
+    tail = 2 * np.sqrt(threshold * own) - threshold
+    assert abs(float(nll) - 0.5 * (tail + np.linalg.slogdet(S)[1] + 2 * np.log(2 * np.pi))) < 1e-9
 
 
 def test_drop_removes_the_rows(config):

@@ -2,17 +2,30 @@
 (their signs), and the information-form MSCKF update against the stacked, QR-compressed Kalman
 update with the Joseph form."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot
-from msckf_jax.core.state import BA, BG, CORE_DIM, IMU_DIM, VEL, initial_state, nav_state
+from msckf_jax.core.state import (
+    BA,
+    BG,
+    CLONE_DIM,
+    CORE_DIM,
+    IMU_DIM,
+    VEL,
+    initial_state,
+    nav_state,
+)
 from msckf_jax.core.update import (
     _information_update,
     _null_space_terms,
     apply_correction,
+    chi2_quantile_95,
     feature_blocks,
+    msckf_update,
     zero_motion_jacobian,
     zero_motion_residual,
     zero_velocity_jacobian,
@@ -64,6 +77,13 @@ def test_zero_velocity_update_is_gated(config):
     fast = state._replace(nav=state.nav._replace(v_n=jnp.array([0.3, 0.0, 0.0])))
     out, applied = zero_velocity_update(fast, config.noise)  # 6 sigma of the 0.05 m/s prior
     assert not bool(applied) and np.array_equal(out.nav.v_n, fast.nav.v_n)
+    # "huber": applied with the noise inflated by sqrt(NIS / quantile), a scalar Kalman update
+    out, applied = zero_velocity_update(fast, config.noise, gate="huber")
+    s_v, s_z = config.noise.init_sigma_velocity ** 2, config.noise.zupt_sigma_velocity ** 2
+    nis = 0.3 ** 2 / (s_v + s_z)
+    inflated = s_z * np.sqrt(nis / float(chi2_quantile_95(3)))
+    assert bool(applied) and nis > 10
+    assert abs(float(out.nav.v_n[0]) - 0.3 * inflated / (s_v + inflated)) < 1e-12
 
 
 def test_information_update_equals_stacked_qr_kalman_joseph(config):
@@ -122,3 +142,56 @@ def test_measurement_jacobians_annihilate_the_unobservable_directions():
         shift = rng.normal(size=3)
         assert np.abs(b.H_c[i] @ np.concatenate([np.zeros(3), shift])
                       - b.H_f[i] @ shift).max() < 1e-12
+
+
+@pytest.mark.parametrize("gate", ["hard", "huber"])
+def test_gate_rejects_or_down_weights_an_outlier_and_reports_its_likelihood(config, gate):
+    """Two features, one with a 40 px outlier observation: the update equals the stacked
+    Kalman update (Joseph form) of their projected rows, the outlier's left out (``hard``)
+    or with its noise inflated by ``sqrt(NIS / quantile)`` (``huber``); each feature's NLL is
+    the Gaussian one of its projected innovation, with Huber's linear tail for the outlier."""
+    rng = np.random.default_rng(11)
+    N, focal = 5, 458.0
+    # no reprojection check: the outlier reaches the gate
+    fcfg = dataclasses.replace(config.filter, fej=False, gate=gate, max_reprojection_px=1e3)
+    noise = config.noise._replace(pixel_noise=1.0)
+    sigma2 = (1.0 / focal) ** 2
+    state = window_state(config, rng, N)
+    c = state.clones
+    tab = state.tracks
+    for k, p_f in enumerate(([0.3, -0.2, 4.0], [-0.5, 0.4, 5.0])):
+        p_c = np.einsum("iba,ib->ia", np.asarray(quat_to_rot(c.q_nc)), np.asarray(p_f) - c.p_nc)
+        xy = p_c[:, :2] / p_c[:, 2:] + rng.normal(size=(N, 2)) / focal
+        if k == 1:
+            xy[2] += 40.0 / focal
+        tab = tab._replace(xy=tab.xy.at[k].set(jnp.asarray(xy)), obs=tab.obs.at[k].set(True))
+    state = state._replace(tracks=tab)
+    out, rep, points = msckf_update(state, jnp.array([0, 1], jnp.int32), jnp.array([True, True]),
+                                    noise, fcfg, focal)
+    assert np.array_equal(np.asarray(rep.accepted), [True, False])
+    rows = [null_space_rows(feature_blocks(points.p_lin[k], tab.xy[k], tab.obs[k], c.q_nc,
+                                           c.p_nc)) for k in range(2)]
+    P = np.asarray(state.P)
+    window = slice(CORE_DIM, CORE_DIM + CLONE_DIM * N)
+    H, r, R = [], [], []
+    for k, (H0, r0) in enumerate(rows):
+        S0 = H0 @ P[window, window] @ H0.T + sigma2 * np.eye(len(r0))
+        nis = r0 @ np.linalg.solve(S0, r0)
+        threshold = float(chi2_quantile_95(len(r0)))
+        assert abs(float(rep.nis[k]) - nis) < 1e-9 * nis and (nis > threshold) == (k == 1)
+        cost = nis if nis < threshold else 2 * np.sqrt(threshold * nis) - threshold
+        nll = 0.5 * (cost + np.linalg.slogdet(S0)[1] + len(r0) * np.log(2 * np.pi))
+        assert abs(float(rep.nll[k]) - nll) < 1e-8
+        weight = 1.0 if nis < threshold else (0.0 if gate == "hard" else np.sqrt(threshold / nis))
+        if weight > 0:
+            H.append(np.hstack([np.zeros((len(r0), CORE_DIM)), H0]))
+            r.append(r0)
+            R.append(np.full(len(r0), sigma2 / weight))
+    H, r, R = np.vstack(H), np.concatenate(r), np.diag(np.concatenate(R))
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    I_KH = np.eye(len(P)) - K @ H
+    P_ref = I_KH @ P @ I_KH.T + K @ R @ K.T
+    assert np.abs(np.asarray(out.P) - P_ref).max() < 1e-10 * np.abs(P_ref).max()
+    ref = apply_correction(state._replace(P=jnp.asarray(P_ref)), jnp.asarray(K @ r))
+    assert np.abs(np.asarray(out.nav.v_n - ref.nav.v_n)).max() < 1e-10
+    assert np.abs(np.asarray(out.clones.p_nc - ref.clones.p_nc)).max() < 1e-10

@@ -1,6 +1,7 @@
 """Gradients of the tuning losses against finite differences, and a short tuning run."""
 
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -12,9 +13,9 @@ from msckf_jax.config import NoiseParams, load_config
 from msckf_jax.datasets import DEMO_GT
 from msckf_jax.datasets.tracks import write_tracks
 from msckf_jax.pipeline import tuning
-from msckf_jax.pipeline.consistency import perturbed_start
 from msckf_jax.pipeline.initialization import nav_state_at
-from msckf_jax.pipeline.replay import prepare, slice_tracks
+from msckf_jax.pipeline.replay import prepare, replay, slice_tracks
+from msckf_jax.pipeline.tuning import NOISE_AND_SIGMA, SENSOR_NOISE
 from msckf_jax.sim import sequence, trajectory
 from tests.helpers import compiled_variants
 
@@ -34,8 +35,12 @@ def real_losses(v101_tracks, v101_groundtruth, config):
                                     nll(tuning.from_log(theta), data)])
 
 
-def test_gradients_match_finite_differences(real_losses, config):
-    theta = tuning.to_log(jax.tree_util.tree_map(jnp.asarray, config.noise))
+@pytest.mark.parametrize("factor", [1.0, 0.3])
+def test_gradients_match_finite_differences(real_losses, config, factor):
+    """At the datasheet noise and at every noise and sigma 0.3x (features beyond the 95 %
+    quantile: Huber weights and Huber's tail in play)."""
+    start = tuning.scaled(config.noise, NOISE_AND_SIGMA, factor)
+    theta = tuning.to_log(jax.tree_util.tree_map(jnp.asarray, start))
     jac = np.stack(jax.jit(jax.jacrev(real_losses))(theta), axis=1)  # (2 losses, 13)
     losses = jax.jit(real_losses)
     fd = np.zeros_like(jac)
@@ -56,34 +61,55 @@ def test_gradients_match_finite_differences(real_losses, config):
     assert np.sum(np.abs(jac) > 1e-6 * scale) == 2 * 12  # all but init_sigma_position
 
 
-def test_nll_tuning_moves_toward_truth(config):
-    """Simulated 4 s figure-eight with the configured (true) noise; the pixel noise starts 10x
-    too large, the other parameters true."""
+def test_nll_tuning_recovers_from_an_overconfident_start(config):
+    """A 4 s simulated figure-eight with the configured (true) noise, started from the truth;
+    every noise and sigma value 10x too small, so the hard gate rejects every feature (the old
+    NLL, over the fused features, had no gradient at all): `tune` with its default learning
+    rate brings the sensor noise within a factor of 2 of the truth (RMS over the five)."""
     traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
     sim = sequence.simulate(traj, config, seed=3, duration_s=4.0, prior_biases=True)
-    nav0 = perturbed_start(sim, config.noise, np.random.default_rng(0))
-    data = tuning.loss_data(prepare(sequence.track_sequence(sim), config, nav0), nav0)
+    train = tuning.prepared(sequence.track_sequence(sim), sim.truth, config)
     truth = config.noise
-    start = truth._replace(pixel_noise=10 * truth.pixel_noise)
-    names = ("pixel_noise",)
+    start = tuning.scaled(truth, NOISE_AND_SIGMA, 0.1)
     loss = tuning.loss_function("nll", config)
-    result = tuning.tune(loss, data, start, steps=8, learning_rate=0.3, names=names)
-    print(f"\nNLL {result.losses[0]:.4f} -> {result.best_loss:.4f}; "
-          + ", ".join(f"{n} {getattr(start, n):.3g} -> {getattr(result.noise, n):.3g} "
-                      f"(truth {getattr(truth, n):.3g})" for n in names))
-    assert result.best_loss < result.losses[0]
-    free = tuple(n in names for n in NoiseParams._fields)
+    result = tuning.tune(loss, train.data, start, steps=25)
+    off = {name: tuning.log_distance(noise, truth, SENSOR_NOISE)
+           for name, noise in (("start", start), ("tuned", result.noise))}
+    print(f"\nnll x0.1: loss {result.losses[0]:.5g} -> {result.best_loss:.5g}; log10 off "
+          f"{off['start']:.2f} -> {off['tuned']:.2f}")
+    assert result.best_loss < result.losses[0] and np.isfinite(result.losses).all()
+    assert off["start"] == pytest.approx(1.0) and off["tuned"] < np.log10(2.0)
+    free = (True,) * len(NoiseParams._fields)
     assert compiled_variants(tuning._value_and_grad(loss, free)) == 1  # no recompilation per step
-    for n in names:
-        before = abs(np.log(getattr(start, n) / getattr(truth, n)))
-        assert abs(np.log(getattr(result.noise, n) / getattr(truth, n))) < before, n
-    untouched = [n for n in NoiseParams._fields if n not in names]
-    assert all(np.isclose(getattr(result.noise, n), getattr(start, n), rtol=1e-12, atol=0)
-               for n in untouched)
 
 
-def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, tmp_path):
-    """``msckf-jax tune`` on 3 s of real tracks (take-off), then ``replay --config``."""
+def test_nll_counts_gated_features(v101_tracks, v101_groundtruth, config):
+    """The NLL's support is every triangulated feature, gated or not: with every noise and
+    sigma 10x too small (most features gated) the NLL is higher than with the datasheet's,
+    not zero, and its gradient asks for more pixel noise."""
+    t0 = float(v101_tracks.frame_t[0]) + 2.5
+    part = slice_tracks(v101_tracks, t0, t0 + 4.0)
+    nav0 = nav_state_at(v101_groundtruth, float(part.frame_t[0]))
+    data = tuning.loss_data(prepare(part, config, nav0), nav0)
+    small = tuning.scaled(config.noise, NOISE_AND_SIGMA, 0.1)
+    loss = tuning.loss_function("nll", config)
+    value_and_grad = jax.jit(jax.value_and_grad(lambda th: loss(tuning.from_log(th), data)))
+    value, grad = value_and_grad(tuning.to_log(jax.tree_util.tree_map(jnp.asarray, small)))
+    datasheet, _ = value_and_grad(tuning.to_log(jax.tree_util.tree_map(jnp.asarray,
+                                                                       config.noise)))
+    hard = replay(small, data.padded, data.nav0, config).reports
+    print(f"\nNLL {float(value):.4g} (datasheet {float(datasheet):.4g}); gated "
+          f"{int(hard.gated.sum())} of {int(hard.gated.sum() + hard.used.sum())} triangulated; "
+          f"d/dlog pixel_noise {float(grad.pixel_noise):.4g}")
+    assert hard.gated.sum() > hard.used.sum()  # the hard gate rejects most features
+    assert float(value) > float(datasheet) + 1.0  # nats per frame
+    assert float(grad.pixel_noise) < 0  # larger pixel noise lowers it
+
+
+def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, tmp_path,
+                                                          capsys):
+    """``msckf-jax tune`` on 3 s of real tracks (take-off) cut into 1 s segments, the last held
+    out, then ``replay --config``."""
     t0 = float(v101_tracks.frame_t[0]) + 2.5
     part = slice_tracks(v101_tracks, t0, t0 + 3.0)
     tracks = tmp_path / "part.csv"
@@ -91,7 +117,17 @@ def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, t
     gt = str(DEMO_GT)
     tuned = tmp_path / "tuned.yaml"
     assert cli.main(["tune", str(tracks), "--gt", gt, "--loss", "ate", "--steps", "3",
-                     "--lr", "0.2", "--out", str(tuned)]) == 0
+                     "--lr", "0.2", "--segment-s", "1", "--out", str(tuned)]) == 0
+    printed = capsys.readouterr().out
+    ate = {m[0]: (float(m[2]), float(m[3])) for m in re.findall(
+        r"ATE (train|held out) \((\d+) segments\) ([\d.]+) -> ([\d.]+) m", printed)}
+    assert set(ate) == {"train", "held out"}, printed
+    assert "(2 segments)" in printed and "(1 segments)" in printed
+    assert all(0 < a < 0.5 and 0 < b < 0.5 for a, b in ate.values())
+    # one --gt per track file
+    assert cli.main(["tune", str(tracks), str(tracks), "--gt", gt, "--loss", "nll",
+                     "--out", str(tuned)]) == 2
+    assert "2 track files but 1 ground-truth files" in capsys.readouterr().err
     noise = load_config(tuned).noise
     changed = [n for n in NoiseParams._fields if getattr(noise, n) != getattr(config.noise, n)]
     assert changed and all(np.isfinite(getattr(noise, n)) and getattr(noise, n) > 0
