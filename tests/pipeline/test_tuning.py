@@ -93,10 +93,13 @@ def test_nll_counts_gated_features(v101_tracks, v101_groundtruth, config):
     data = tuning.loss_data(prepare(part, config, nav0), nav0)
     small = tuning.scaled(config.noise, NOISE_AND_SIGMA, 0.1)
     loss = tuning.loss_function("nll", config)
-    value_and_grad = jax.jit(jax.value_and_grad(lambda th: loss(tuning.from_log(th), data)))
-    value, grad = value_and_grad(tuning.to_log(jax.tree_util.tree_map(jnp.asarray, small)))
+    # the program `tune` runs (the data an argument, not a constant of the program)
+    value_and_grad = tuning._value_and_grad(loss, (True,) * len(NoiseParams._fields))
+    batch = tuning.batch_data([data])
+    value, grad = value_and_grad(tuning.to_log(jax.tree_util.tree_map(jnp.asarray, small)),
+                                 batch)
     datasheet, _ = value_and_grad(tuning.to_log(jax.tree_util.tree_map(jnp.asarray,
-                                                                       config.noise)))
+                                                                       config.noise)), batch)
     hard = replay(small, data.padded, data.nav0, config).reports
     print(f"\nNLL {float(value):.4g} (datasheet {float(datasheet):.4g}); gated "
           f"{int(hard.gated.sum())} of {int(hard.gated.sum() + hard.used.sum())} triangulated; "
