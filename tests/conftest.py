@@ -1,10 +1,13 @@
 """Shared fixtures: the real EuRoC V1_01 data shipped with the package. Commands run inside
-the tests keep their compiled programs in a temporary cache, not the user's."""
+the tests keep their compiled programs in a temporary cache, not the user's, and only for the
+test that runs them."""
 
 import os
 import tempfile
 
+import jax
 import pytest
+from jax.experimental.compilation_cache import compilation_cache
 
 from msckf_jax.config import default_config_path, load_config
 from msckf_jax.datasets import shipped
@@ -12,6 +15,17 @@ from msckf_jax.datasets.groundtruth import load_groundtruth
 from msckf_jax.datasets.tracks import load_tracks
 
 os.environ["MSCKF_JAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="msckf_jax_test_cache_")
+
+
+@pytest.fixture(autouse=True)
+def _compilation_cache_per_test():
+    """A command run in a test turns JAX's persistent compilation cache on for the process;
+    it is turned off after that test, so the tests after it compile without it (with it on for
+    the rest of the session, XLA crashed while serializing the tuning gradient's program)."""
+    yield
+    if jax.config.jax_compilation_cache_dir is not None:
+        jax.config.update("jax_compilation_cache_dir", None)
+        compilation_cache.reset_cache()
 
 
 @pytest.fixture(scope="session")
