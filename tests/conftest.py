@@ -20,12 +20,20 @@ os.environ["MSCKF_JAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="msckf_jax_test_cach
 @pytest.fixture(autouse=True)
 def _compilation_cache_per_test():
     """A command run in a test turns JAX's persistent compilation cache on for the process;
-    it is turned off after that test, so the tests after it compile without it (with it on for
-    the rest of the session, XLA crashed while serializing the tuning gradient's program)."""
+    it is turned off after that test, so the tests after it compile without it."""
     yield
     if jax.config.jax_compilation_cache_dir is not None:
         jax.config.update("jax_compilation_cache_dir", None)
         compilation_cache.reset_cache()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _compiled_programs_per_module():
+    """Every test module's compiled programs are dropped after it: late in one process holding
+    every program of the suite, XLA crashed (SIGSEGV / SIGABRT) compiling or serializing the
+    tuning gradient, which compiles and runs alone."""
+    yield
+    jax.clear_caches()
 
 
 @pytest.fixture(scope="session")

@@ -2,6 +2,8 @@
 
 import json
 import re
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -112,17 +114,17 @@ def test_nll_counts_gated_features(v101_tracks, v101_groundtruth, config):
 def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, tmp_path,
                                                           capsys):
     """``msckf-jax tune`` on 3 s of real tracks (take-off) cut into 1 s segments, the last held
-    out, then ``replay --config``. Without the persistent compilation cache: in the whole
-    suite's process, XLA crashed compiling the tuning gradient for the cache (not alone)."""
+    out (in its own process, as a user runs it), then ``replay --config``."""
     t0 = float(v101_tracks.frame_t[0]) + 2.5
     part = slice_tracks(v101_tracks, t0, t0 + 3.0)
     tracks = tmp_path / "part.csv"
     write_tracks(tracks, part, part.meta)
     gt = str(DEMO_GT)
     tuned = tmp_path / "tuned.yaml"
-    assert cli.main(["--no-cache", "tune", str(tracks), "--gt", gt, "--loss", "ate",
-                     "--steps", "3", "--lr", "0.2", "--segment-s", "1", "--out", str(tuned)]) == 0
-    printed = capsys.readouterr().out
+    printed = subprocess.run(
+        [sys.executable, "-m", "msckf_jax", "tune", str(tracks), "--gt", gt, "--loss", "ate",
+         "--steps", "3", "--lr", "0.2", "--segment-s", "1", "--out", str(tuned)],
+        check=True, capture_output=True, text=True).stdout
     ate = {m[0]: (float(m[2]), float(m[3])) for m in re.findall(
         r"ATE (train|held out) \((\d+) segments\) ([\d.]+) -> ([\d.]+) m", printed)}
     assert set(ate) == {"train", "held out"}, printed
