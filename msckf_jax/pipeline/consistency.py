@@ -11,7 +11,6 @@ from msckf_jax.config import Config
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot, so3_log
 from msckf_jax.core.state import ATT, POS, initial_covariance, nav_state
 from msckf_jax.core.update import Z975, chi2_quantile
-from msckf_jax.pipeline.online import run_tracks
 from msckf_jax.pipeline.replay import (
     PaddedSequence,
     ReplayResult,
@@ -22,14 +21,6 @@ from msckf_jax.pipeline.replay import (
 )
 from msckf_jax.sim import trajectory
 from msckf_jax.sim.sequence import Simulation, simulate, track_sequence
-
-
-class Nees(NamedTuple):
-    """Per-frame NEES of one run (3 degrees of freedom each)."""
-
-    t: np.ndarray  # (Nf,) s
-    position: np.ndarray  # (Nf,)
-    orientation: np.ndarray  # (Nf,)
 
 
 def perturbed_start(sim: Simulation, noise, rng):
@@ -55,16 +46,6 @@ def nees(p_n, q_nb, P_imu, p_true, q_true):
         return np.einsum("...i,...ij,...j->...", e, np.linalg.inv(P[..., block, block]), e)
 
     return quadratic(dp, POS), quadratic(phi, ATT)
-
-
-def run_nees(sim: Simulation, config: Config, rng) -> Nees:
-    """Run the filter on ``sim`` from a perturbed start; NEES against the simulator's truth."""
-    result = run_tracks(track_sequence(sim), config, perturbed_start(sim, config.noise, rng))
-    truth = sim.truth
-    k = np.searchsorted(truth.t, result.t)
-    position, orientation = nees(result.p_n, result.q_nb, result.P_imu, truth.p_n[k],
-                                 truth.q_nb[k])
-    return Nees(result.t - result.t[0], position, orientation)
 
 
 def chi2_bounds(dof, runs: int = 1) -> tuple[float, float]:

@@ -1,27 +1,32 @@
 """Monte-Carlo consistency of the filter on simulated 60 s flights (20 runs)."""
 
+import jax
 import numpy as np
 
-from msckf_jax.pipeline.consistency import run_nees
-from msckf_jax.sim import sequence, trajectory
+from msckf_jax.pipeline.consistency import batch_of, monte_carlo, simulated_runs, statistics_inputs
+from msckf_jax.pipeline.replay import replay, stack
 
 RUNS, DURATION_S = 20, 60.0
 
 
 def test_nees_within_bounds_in_every_10_s(config):
     """Random room landmarks, a figure-eight, IMU with the configured noise and Markov biases,
-    1 px feature noise; start perturbed by a draw of the initial covariance. The run-averaged
-    NEES of every 10 s bin within half and twice its expectation (3)."""
-    traj = trajectory.figure_eight(DURATION_S, R_bc=config.camera.R_bc)
-    runs = [run_nees(sequence.simulate(traj, config, seed=s, prior_biases=True), config,
-                     np.random.default_rng(1000 + s)) for s in range(RUNS)]
-    n = min(len(r.t) for r in runs)
-    pos = np.mean([r.position[:n] for r in runs], axis=0)
-    att = np.mean([r.orientation[:n] for r in runs], axis=0)
-    n_bins = n // 200  # whole 10 s bins at 20 Hz
-    pos_bins, att_bins = (x[:200 * n_bins].reshape(n_bins, 200).mean(axis=1) for x in (pos, att))
+    1 px feature noise; start perturbed by a draw of the initial covariance. Each run is the
+    compiled replay of the step-by-step filter (equal to it to 1e-9, `test_replay_scan`), one
+    run after another (one program: the runs widened to common shapes). The run-averaged NEES
+    of every 10 s bin within half and twice its expectation (3)."""
+    batch = batch_of(*simulated_runs(config, RUNS, DURATION_S, seed=0), config)
+    runs = [replay(config.noise, *jax.tree_util.tree_map(lambda x, r=r: x[r],
+                                                          (batch.padded, batch.nav0)), config)
+            for r in range(RUNS)]
+    mc = monte_carlo(*statistics_inputs(batch, stack(runs)))
+    n_bins = len(mc.position) // 200  # whole 10 s bins at 20 Hz
+    pos_bins, att_bins = (x[:200 * n_bins].reshape(n_bins, 200).mean(axis=1)
+                          for x in (mc.position, mc.orientation))
     print(f"\n[consistency, {RUNS} runs x {DURATION_S:.0f} s] position NEES per 10 s "
-          f"{np.round(pos_bins, 2)}, orientation {np.round(att_bins, 2)} (3 expected)")
+          f"{np.round(pos_bins, 2)}, orientation {np.round(att_bins, 2)} (3 expected); NIS per "
+          f"dof {mc.nis_per_dof:.3f} (every triangulated feature)")
     assert n_bins == 6
     assert np.all((0.5 * 3 <= pos_bins) & (pos_bins <= 2 * 3))
     assert np.all((0.5 * 3 <= att_bins) & (att_bins <= 2 * 3))
+    assert 0.8 <= mc.nis_per_dof <= 1.25

@@ -22,35 +22,55 @@ from msckf_jax.sim import sequence, trajectory
 from tests.helpers import compiled_variants
 
 STEP = 1e-3  # central-difference step in log units (truncation ~1e-7, noise ~1e-11 relative)
+FREE = (True,) * len(NoiseParams._fields)  # every leaf tuned
+# The tests share the programs `tune` compiles (one per loss: the gradient's is the costliest
+# compilation of the suite); the simulated 4 s flight has the real 4 s part's shapes.
 
 
 @pytest.fixture(scope="module")
-def real_losses(v101_tracks, v101_groundtruth, config):
-    """Both losses over 4 s of real tracks from 2.5 s in (still frames, then take-off)."""
+def real_part(v101_tracks, v101_groundtruth, config):
+    """4 s of real tracks from 2.5 s in (still frames, then take-off), with ground truth."""
     t0 = float(v101_tracks.frame_t[0]) + 2.5
     part = slice_tracks(v101_tracks, t0, t0 + 4.0)
     nav0 = nav_state_at(v101_groundtruth, float(part.frame_t[0]))
-    data = tuning.loss_data(prepare(part, config, nav0), nav0, v101_groundtruth)
-    ate = tuning.loss_function("ate", config, orientation_weight=1.0)
-    nll = tuning.loss_function("nll", config)
-    return lambda theta: jnp.stack([ate(tuning.from_log(theta), data),
-                                    nll(tuning.from_log(theta), data)])
+    return tuning.loss_data(prepare(part, config, nav0), nav0, v101_groundtruth)
+
+
+@pytest.fixture(scope="module")
+def losses(config):
+    """The trajectory loss (orientation weighted too) and the NLL."""
+    return (tuning.loss_function("ate", config, orientation_weight=1.0),
+            tuning.loss_function("nll", config))
+
+
+@pytest.fixture(scope="module")
+def loss_values(losses):
+    """Both losses of ``(log-parameters, data)``, jitted once."""
+    return jax.jit(lambda theta, data: jnp.stack([loss(tuning.from_log(theta), data)
+                                                  for loss in losses]))
+
+
+def log_noise(noise):
+    """Log-parameters typed as `tune` types them (float64, not weak: the same program)."""
+    return tuning.to_log(jax.tree_util.tree_map(lambda x: jnp.asarray(np.float64(x)), noise))
 
 
 @pytest.mark.parametrize("factor", [1.0, 0.3])
-def test_gradients_match_finite_differences(real_losses, config, factor):
-    """At the datasheet noise and at every noise and sigma 0.3x (features beyond the 95 %
-    quantile: Huber weights and Huber's tail in play)."""
-    start = tuning.scaled(config.noise, NOISE_AND_SIGMA, factor)
-    theta = tuning.to_log(jax.tree_util.tree_map(jnp.asarray, start))
-    jac = np.stack(jax.jit(jax.jacrev(real_losses))(theta), axis=1)  # (2 losses, 13)
-    losses = jax.jit(real_losses)
+def test_gradients_match_finite_differences(real_part, losses, loss_values, config, factor):
+    """The gradients `tune` follows (its compiled value and gradient, batch of one), at the
+    datasheet noise and at every noise and sigma 0.3x (features beyond the 95 % quantile:
+    Huber weights and Huber's tail in play)."""
+    theta = log_noise(tuning.scaled(config.noise, NOISE_AND_SIGMA, factor))
+    batch = tuning.batch_data([real_part])
+    jac = np.stack([np.asarray(tuning._value_and_grad(loss, FREE)(theta, batch)[1])
+                    for loss in losses])  # (2 losses, 13)
     fd = np.zeros_like(jac)
     for i in range(len(NoiseParams._fields)):
         e = NoiseParams(*(STEP if j == i else 0.0 for j in range(len(NoiseParams._fields))))
         plus = jax.tree_util.tree_map(jnp.add, theta, e)
         minus = jax.tree_util.tree_map(jnp.subtract, theta, e)
-        fd[:, i] = (np.asarray(losses(plus)) - np.asarray(losses(minus))) / (2 * STEP)
+        fd[:, i] = (np.asarray(loss_values(plus, real_part))
+                    - np.asarray(loss_values(minus, real_part))) / (2 * STEP)
     scale = np.max(np.abs(jac), axis=1, keepdims=True)
     err = np.abs(jac - fd)
     for k, name in enumerate(NoiseParams._fields):
@@ -63,7 +83,7 @@ def test_gradients_match_finite_differences(real_losses, config, factor):
     assert np.sum(np.abs(jac) > 1e-6 * scale) == 2 * 12  # all but init_sigma_position
 
 
-def test_nll_tuning_recovers_from_an_overconfident_start(config):
+def test_nll_tuning_recovers_from_an_overconfident_start(config, losses):
     """A 4 s simulated figure-eight with the configured (true) noise, started from the truth;
     every noise and sigma value 10x too small, so the hard gate rejects every feature (the old
     NLL, over the fused features, had no gradient at all): `tune` with its default learning
@@ -73,7 +93,7 @@ def test_nll_tuning_recovers_from_an_overconfident_start(config):
     train = tuning.prepared(sequence.track_sequence(sim), sim.truth, config)
     truth = config.noise
     start = tuning.scaled(truth, NOISE_AND_SIGMA, 0.1)
-    loss = tuning.loss_function("nll", config)
+    loss = losses[1]
     result = tuning.tune(loss, train.data, start, steps=25)
     off = {name: tuning.log_distance(noise, truth, SENSOR_NOISE)
            for name, noise in (("start", start), ("tuned", result.noise))}
@@ -81,28 +101,19 @@ def test_nll_tuning_recovers_from_an_overconfident_start(config):
           f"{off['start']:.2f} -> {off['tuned']:.2f}")
     assert result.best_loss < result.losses[0] and np.isfinite(result.losses).all()
     assert off["start"] == pytest.approx(1.0) and off["tuned"] < np.log10(2.0)
-    free = (True,) * len(NoiseParams._fields)
-    assert compiled_variants(tuning._value_and_grad(loss, free)) == 1  # no recompilation per step
+    assert compiled_variants(tuning._value_and_grad(loss, FREE)) == 1  # no recompilation per step
 
 
-def test_nll_counts_gated_features(v101_tracks, v101_groundtruth, config):
+def test_nll_counts_gated_features(real_part, losses, config):
     """The NLL's support is every triangulated feature, gated or not: with every noise and
     sigma 10x too small (most features gated) the NLL is higher than with the datasheet's,
     not zero, and its gradient asks for more pixel noise."""
-    t0 = float(v101_tracks.frame_t[0]) + 2.5
-    part = slice_tracks(v101_tracks, t0, t0 + 4.0)
-    nav0 = nav_state_at(v101_groundtruth, float(part.frame_t[0]))
-    data = tuning.loss_data(prepare(part, config, nav0), nav0)
     small = tuning.scaled(config.noise, NOISE_AND_SIGMA, 0.1)
-    loss = tuning.loss_function("nll", config)
-    # the program `tune` runs (the data an argument, not a constant of the program)
-    value_and_grad = tuning._value_and_grad(loss, (True,) * len(NoiseParams._fields))
-    batch = tuning.batch_data([data])
-    value, grad = value_and_grad(tuning.to_log(jax.tree_util.tree_map(jnp.asarray, small)),
-                                 batch)
-    datasheet, _ = value_and_grad(tuning.to_log(jax.tree_util.tree_map(jnp.asarray,
-                                                                       config.noise)), batch)
-    hard = replay(small, data.padded, data.nav0, config).reports
+    value_and_grad = tuning._value_and_grad(losses[1], FREE)  # the program `tune` runs
+    batch = tuning.batch_data([real_part])
+    value, grad = value_and_grad(log_noise(small), batch)
+    datasheet, _ = value_and_grad(log_noise(config.noise), batch)
+    hard = replay(small, real_part.padded, real_part.nav0, config).reports
     print(f"\nNLL {float(value):.4g} (datasheet {float(datasheet):.4g}); gated "
           f"{int(hard.gated.sum())} of {int(hard.gated.sum() + hard.used.sum())} triangulated; "
           f"d/dlog pixel_noise {float(grad.pixel_noise):.4g}")
