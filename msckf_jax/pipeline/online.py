@@ -54,7 +54,7 @@ class RunResult(NamedTuple):
     calib: Calibration  # stacked per frame: the camera-IMU calibration estimate
     calib_sigma: np.ndarray  # (Nf, 7) its std: rotation (rad), translation (m), offset (s)
     too_short: int  # due features not used: too few observations
-    over_capacity: int  # due features not used: more than the update capacity in a frame
+    over_capacity: int  # due features dropped: over a frame's update capacity, and lost
     resets: int  # times the filter diverged and was reset
     imu_restarts: int  # times an IMU gap over imu.max_bridge_s restarted the filter
     wall_s: float  # s, wall time of the loop

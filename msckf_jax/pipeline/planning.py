@@ -42,7 +42,8 @@ class PlanStats(NamedTuple):
 
     candidates: int  # rows due for an update
     too_short: int  # due rows not used: fewer than ``min_observations`` observations
-    over_capacity: int  # due rows not used: more than ``max_update`` usable in this frame
+    over_capacity: int  # due rows dropped: more than ``max_update`` usable in this frame, and
+    #                     the track lost (a tracked one keeps its row for a later update)
     overflow: int  # new tracks not admitted because the table was full
     disparity_px: float  # median image motion of the features seen in the last frame too
     promoted: int  # tracks promoted to landmarks
@@ -125,8 +126,9 @@ class TrackPlanner:
             due |= {r for r in active if self.obs[r, slot]}
         due = sorted(due, key=lambda r: (-int(self.obs[r].sum()), r))
         usable = [r for r in due if self.obs[r].sum() >= self.min_obs]
-        over_capacity = max(len(usable) - self.K, 0)
+        spill = usable[self.K:]  # the shortest: over this frame's capacity
         usable = usable[: self.K]
+        deferred = {r for r in spill if r not in lost}  # still tracked: kept for a later update
         K = bucket_size(len(usable), self.K)
         rows = np.zeros(K, dtype=np.int32)
         rows[: len(usable)] = usable
@@ -141,7 +143,7 @@ class TrackPlanner:
                 self.landmark_of_id[id_of_row[r]] = int(promote_slot[k])
                 promoted.append(id_of_row[r])
         clear = np.zeros(self.F, dtype=bool)
-        clear[list(due)] = True
+        clear[[r for r in due if r not in deferred]] = True
         # bookkeeping mirrors the device: clear, marginalize the slot, record this frame
         self.obs[clear] = False
         self.obs[:, slot] = False
@@ -178,8 +180,8 @@ class TrackPlanner:
         self.frame += 1
         self.cloned += 0 if replace else 1
         self.newest = slot
-        return plan, PlanStats(len(due), len(due) - len(usable) - over_capacity, over_capacity,
-                               overflow, disparity, len(promoted))
+        return plan, PlanStats(len(due), len(due) - len(usable) - len(spill),
+                               len(spill) - len(deferred), overflow, disparity, len(promoted))
 
 
 def planner_for(config: Config) -> TrackPlanner:

@@ -67,3 +67,32 @@ def test_without_landmark_slots_long_tracks_start_afresh():
         p, stats = planner.plan(ids, 0.1 * k + np.zeros((6, 2)), window)
     assert p.update_valid.sum() == 6 and not p.promote.any() and stats.promoted == 0
     assert p.seen.sum() == 6 and p.landmark_xy.shape == (0, 2)
+
+
+def test_tracks_over_the_update_capacity_wait_for_a_later_update():
+    """Twelve tracks seen in every frame of a 4-clone window, update capacity 8: when the first
+    clone leaves all twelve are due; the eight longest-held rows are used, of the four over
+    capacity the two still tracked keep their rows (and observations) and are used at the next
+    frame, and only the two lost ones are dropped."""
+    still = StillTest(disparity_px=0.5, gravity=9.81, accel_sigma=0.04)
+    planner = TrackPlanner(max_features=16, max_clones=4, max_update=8, focal_px=100.0,
+                           still=still)
+    window = ImuWindow(np.zeros(3), np.zeros(3), 0.0)
+
+    def plan(k, ids):
+        return planner.plan(ids, 0.1 * k + 0.01 * ids[:, None] * np.ones(2), window)
+
+    ids = np.arange(12)
+    for k in range(4):
+        plan(k, ids)
+    rows = [planner.row_of_id[i] for i in range(12)]
+    p, stats = plan(4, ids[ids < 10])  # tracks 10 and 11 lost
+    assert stats.candidates == 12 and p.update_valid.sum() == 8
+    assert sorted(p.update_rows[p.update_valid]) == sorted(rows[:8])
+    assert stats.over_capacity == 2 and stats.too_short == 0
+    assert not p.clear[[rows[8], rows[9]]].any() and p.clear[[rows[10], rows[11]]].all()
+    assert p.seen[[rows[8], rows[9]]].all()
+    p, stats = plan(5, ids[ids < 10])
+    assert sorted(p.update_rows[p.update_valid]) == sorted(rows[8:10])
+    assert stats.candidates == 2 and stats.over_capacity == 0
+    assert planner.obs[[rows[8], rows[9]]].sum() == 2 * 1  # cleared after use, seen anew
