@@ -17,6 +17,12 @@ from msckf_jax.datasets.tracks import load_tracks
 os.environ["MSCKF_JAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="msckf_jax_test_cache_")
 
 
+def pytest_collection_modifyitems(items):
+    """The notebooks first: the slowest test file, it would otherwise run alone at the end
+    while the other worker process idles."""
+    items.sort(key=lambda item: item.path.name != "test_notebooks.py")
+
+
 @pytest.fixture(autouse=True)
 def _compilation_cache_per_test():
     """A command run in a test turns JAX's persistent compilation cache on for the process;
