@@ -1,6 +1,7 @@
 """``msckf-jax bench``: timings of the frontend by stage, propagation, one frame's update and a
 whole step-by-step replay (with 0, 25 and 50 landmark slots by default), the compiled scan
-replay with its gradient, vmapped Monte-Carlo runs, and the whole ``msckf-jax run`` process on
+replay with its gradient, Monte-Carlo batches (`replay_batch`: vmapped on a GPU, one run after
+another on a CPU), and the whole ``msckf-jax run`` process on
 a rendered recording, first run (empty compilation cache) and second (this CPU).
 
 The frontend part plays the shipped EuRoC V1_01 frames (752x480) forwards and backwards, so
@@ -170,7 +171,7 @@ def bench_scan(config) -> dict:
 
 
 def bench_monte_carlo(config, runs=32, duration_s=10.0, workers=0) -> dict:
-    """`replay_batch` (vmap) over ``runs`` simulated flights of ``duration_s`` s; with
+    """`replay_batch` over ``runs`` simulated flights of ``duration_s`` s; with
     ``workers``, also the same runs split over that many Dask worker processes
     (`monte_carlo_on_dask`, twice: the second finds the programs in the compilation cache)
     against the whole `batch_monte_carlo` in this process (``mc_whole_s``)."""
@@ -254,7 +255,7 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("bench", help="time the frontend, propagation, on_frame, "
                                             "replays, the gradient and Monte-Carlo batches")
     p.add_argument("--mc-runs", type=int, default=32,
-                   help="vmapped Monte-Carlo runs (default 32; 0 skips them)")
+                   help="Monte-Carlo runs in one replay_batch (default 32; 0 skips them)")
     p.add_argument("--mc-seconds", type=float, default=10.0,
                    help="simulated seconds per Monte-Carlo run (default 10)")
     p.add_argument("--mc-workers", type=int, default=2,

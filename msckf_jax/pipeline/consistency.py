@@ -1,6 +1,6 @@
 """Filter consistency on simulated runs: NEES of position and orientation, NIS, and the
 two-sided 95 % chi-square bounds of their Monte-Carlo averages; `batch_monte_carlo` runs the
-Monte-Carlo runs as one vmapped replay."""
+Monte-Carlo runs as one `replay_batch` (vmapped on a GPU, one after another on a CPU)."""
 
 from typing import NamedTuple
 
@@ -131,7 +131,7 @@ def batch_statistics(batch: SimulatedBatch, out: ReplayResult) -> MonteCarlo:
 
 
 def replayed_runs(sims: list, starts: list, config: Config, noise=None) -> tuple:
-    """`statistics_inputs` of runs replayed as one vmapped program with the filter noise
+    """`statistics_inputs` of runs replayed as one `replay_batch` with the filter noise
     ``noise`` (default: the true one, ``config.noise``): what one process of a Monte-Carlo
     split over processes computes (`msckf_jax.pipeline.sweep.monte_carlo_on_dask`)."""
     batch = batch_of(sims, starts, config)
@@ -142,7 +142,7 @@ def replayed_runs(sims: list, starts: list, config: Config, noise=None) -> tuple
 
 def batch_monte_carlo(config: Config, runs: int, duration_s: float, seed: int = 0,
                       noise=None) -> MonteCarlo:
-    """Consistency of ``runs`` simulated flights replayed as one vmapped program with the
+    """Consistency of ``runs`` simulated flights replayed as one `replay_batch` with the
     filter noise ``noise`` (default: the true one, ``config.noise``)."""
     return monte_carlo(*replayed_runs(*simulated_runs(config, runs, duration_s, seed), config,
                                       noise))

@@ -222,19 +222,23 @@ def _replay_program(filt: Filter, bucketed: bool):
 
 def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
                  runs: bool = True, params: bool = False, devices=None) -> ReplayResult:
-    """`replay` vmapped over Monte-Carlo runs (``padded`` stacked with `stack_sequences`,
-    ``nav0`` with `stack`, leading axis R) and/or parameter sets (``noise`` with leaf shape
-    (S,)); the result's leading axes are (S, R) in that order where batched. The batch (the
-    runs, else the parameter sets) is split over ``devices`` with `jax.sharding`, padded to a
-    multiple of their number; one device runs it whole. ``devices`` defaults to all of JAX's
-    accelerators (GPUs), else the first CPU device: forced host devices
-    (``--xla_force_host_platform_device_count``) share one thread pool with the LAPACK kernels,
-    which wedges it (the program hangs on a 2-core machine); on CPUs run batches in several
-    processes instead (`msckf-jax sweep`)."""
-    program = _batch_program(make_filter(config), runs, params)
+    """`replay` over Monte-Carlo runs (``padded`` stacked with `stack_sequences`, ``nav0``
+    with `stack`, leading axis R) and/or parameter sets (``noise`` with leaf shape (S,)); the
+    result's leading axes are (S, R) in that order where batched.
+
+    By default, with accelerators (GPUs), one `vmap`ped program whose batch (the runs, else
+    the parameter sets) is split over them with `jax.sharding`, padded to a multiple of their
+    number. On a CPU the runs and sets are replayed one after another with `replay`'s
+    bucketed program instead (the same numbers; 1.6x faster there, as `vmap` runs every
+    update bucket and all padded rows). Given ``devices``, the vmapped program runs on them
+    (one runs it whole). Forced host devices (``--xla_force_host_platform_device_count``)
+    share one thread pool with the LAPACK kernels, which wedges it (the program hangs on a
+    2-core machine); on CPUs split batches over processes instead (`msckf-jax sweep`)."""
     if devices is None:
         devices = jax.devices()
-        devices = devices if devices[0].platform != "cpu" else devices[:1]
+        if devices[0].platform == "cpu":
+            return _one_after_another(noise, padded, nav0, config, runs, params)
+    program = _batch_program(make_filter(config), runs, params)
     devices = list(devices)
     if len(devices) == 1:
         return program(noise, padded, nav0)
@@ -244,6 +248,23 @@ def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
         return jax.tree_util.tree_map(lambda x: x[:, :size] if params else x[:size], out)
     noise, size = shard_batch(noise, devices)
     return jax.tree_util.tree_map(lambda x: x[:size], program(noise, padded, nav0))
+
+
+def _one_after_another(noise, padded, nav0, config, runs, params) -> ReplayResult:
+    """`replay_batch`'s result from single `replay`s (one compiled program), stacked."""
+    def entry(tree, i):
+        return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+    def over_runs(noise):
+        if not runs:
+            return replay(noise, padded, nav0, config)
+        return stack([replay(noise, entry(padded, r), entry(nav0, r), config)
+                      for r in range(padded.t.shape[0])])
+
+    if not params:
+        return over_runs(noise)
+    return stack([over_runs(entry(noise, s))
+                  for s in range(jax.tree_util.tree_leaves(noise)[0].shape[0])])
 
 
 def shard_batch(tree, devices):

@@ -279,8 +279,8 @@ def monte_carlo_on_dask(config: Config, runs: int, duration_s: float, seed: int 
                         workers: int = 2, scheduler: str | None = None, noise=None,
                         cache: bool = False) -> MonteCarlo:
     """`batch_monte_carlo` with its runs split over the processes of a Dask cluster (see
-    `dask_client`; one vmapped batch per worker): the CPU's way to use several cores for a
-    Monte-Carlo batch (`replay_batch` shards over devices, and a CPU is one). The runs are
+    `dask_client`; one `replay_batch` per worker): the CPU's way to use several cores for a
+    Monte-Carlo batch (`replay_batch` runs a CPU's runs one after another). The runs are
     simulated here, so the statistics equal `batch_monte_carlo`'s."""
     sims, starts = simulated_runs(config, runs, duration_s, seed)
     with dask_client(workers, scheduler) as client:

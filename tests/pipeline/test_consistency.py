@@ -1,25 +1,19 @@
 """Monte-Carlo consistency of the filter on simulated 60 s flights (20 runs)."""
 
-import jax
 import numpy as np
 
-from msckf_jax.pipeline.consistency import batch_of, monte_carlo, simulated_runs, statistics_inputs
-from msckf_jax.pipeline.replay import replay, stack
+from msckf_jax.pipeline.consistency import batch_monte_carlo
 
 RUNS, DURATION_S = 20, 60.0
 
 
 def test_nees_within_bounds_in_every_10_s(config):
     """Random room landmarks, a figure-eight, IMU with the configured noise and Markov biases,
-    1 px feature noise; start perturbed by a draw of the initial covariance. Each run is the
-    compiled replay of the step-by-step filter (equal to it to 1e-9, `test_replay_scan`), one
-    run after another (one program: the runs widened to common shapes). The run-averaged NEES
-    of every 10 s bin within half and twice its expectation (3)."""
-    batch = batch_of(*simulated_runs(config, RUNS, DURATION_S, seed=0), config)
-    runs = [replay(config.noise, *jax.tree_util.tree_map(lambda x, r=r: x[r],
-                                                          (batch.padded, batch.nav0)), config)
-            for r in range(RUNS)]
-    mc = monte_carlo(*statistics_inputs(batch, stack(runs)))
+    1 px feature noise; start perturbed by a draw of the initial covariance. The runs go
+    through `replay_batch`: on a CPU the compiled replay of the step-by-step filter (equal to
+    it to 1e-9, `test_replay_scan`) one run after another. The run-averaged NEES of every 10 s
+    bin within half and twice its expectation (3)."""
+    mc = batch_monte_carlo(config, RUNS, DURATION_S, seed=0)
     n_bins = len(mc.position) // 200  # whole 10 s bins at 20 Hz
     pos_bins, att_bins = (x[:200 * n_bins].reshape(n_bins, 200).mean(axis=1)
                           for x in (mc.position, mc.orientation))

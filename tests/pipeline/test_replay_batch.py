@@ -1,4 +1,5 @@
-"""vmapped replays over Monte-Carlo runs and parameter sets, and their consistency statistics."""
+"""Batched replays over Monte-Carlo runs and parameter sets (one after another on a CPU, or
+vmapped), and their consistency statistics."""
 
 import jax
 import jax.numpy as jnp
@@ -30,8 +31,12 @@ def assert_same(batched, single):
                                rtol=1e-9, atol=1e-9)
 
 
-def test_batch_over_runs_equals_single_replays(batch, config):
-    out = replay_batch(config.noise, batch.padded, batch.nav0, config)
+@pytest.mark.parametrize("devices", [None, "cpu"], ids=["default", "vmapped"])
+def test_batch_over_runs_equals_single_replays(batch, config, devices):
+    """By default on this CPU the runs one after another; given the device, one vmapped
+    program (every update bucket, all padded rows: the same numbers to 1e-9)."""
+    devices = None if devices is None else jax.devices("cpu")[:1]
+    out = replay_batch(config.noise, batch.padded, batch.nav0, config, devices=devices)
     assert out.p_n.shape[:2] == batch.padded.t.shape
     for r in range(2):
         assert_same(run(out, r), replay(config.noise, run(batch.padded, r), run(batch.nav0, r),
@@ -42,7 +47,7 @@ def test_batch_over_runs_equals_single_replays(batch, config):
 
 def test_monte_carlo_split_over_dask_workers_equals_one_batch(batch, config):
     """The two runs of ``batch`` (seed 7), one per worker process: the same statistics as the
-    one vmapped batch of both."""
+    one batch of both."""
     whole = batch_statistics(batch, replay_batch(config.noise, batch.padded, batch.nav0,
                                                  config))
     split = monte_carlo_on_dask(config, runs=2, duration_s=3.0, seed=7, workers=2, cache=True)
@@ -52,11 +57,14 @@ def test_monte_carlo_split_over_dask_workers_equals_one_batch(batch, config):
     assert split.nees_bounds == whole.nees_bounds and np.all(whole.position > 0)
 
 
-def test_batch_over_parameter_sets(batch, config):
+@pytest.mark.parametrize("devices", [None, "cpu"], ids=["default", "vmapped"])
+def test_batch_over_parameter_sets(batch, config, devices):
     """Two noise settings (pixel noise 1 and 3 px) x two runs: axes (S, R)."""
     sets = config.noise._replace(pixel_noise=3.0 * config.noise.pixel_noise)
     noise = jax.tree_util.tree_map(lambda a, b: jnp.array([a, b]), config.noise, sets)
-    out = replay_batch(noise, batch.padded, batch.nav0, config, runs=True, params=True)
+    devices = None if devices is None else jax.devices("cpu")[:1]
+    out = replay_batch(noise, batch.padded, batch.nav0, config, runs=True, params=True,
+                       devices=devices)
     assert out.p_n.shape[:3] == (2,) + batch.padded.t.shape
     for s, params in enumerate((config.noise, sets)):
         assert_same(run(run(out, s), 1), replay(params, run(batch.padded, 1),
@@ -65,11 +73,11 @@ def test_batch_over_parameter_sets(batch, config):
     assert np.asarray(out.reports.nis[1]).sum() < np.asarray(out.reports.nis[0]).sum()
 
 
-def test_vmapped_monte_carlo_is_consistent(config):
-    """8 runs x 10 s in one program: average NEES near 3 (dof) and NIS per dof near 1."""
+def test_batched_monte_carlo_is_consistent(config):
+    """8 runs x 10 s in one batch: average NEES near 3 (dof) and NIS per dof near 1."""
     mc = batch_monte_carlo(config, runs=8, duration_s=10.0, seed=100)
     lo, hi = mc.nees_bounds
-    print(f"\n[vmapped MC 8 x 10 s] NEES position {mc.position.mean():.3f}, orientation "
+    print(f"\n[batched MC 8 x 10 s] NEES position {mc.position.mean():.3f}, orientation "
           f"{mc.orientation.mean():.3f} (one frame's 95 % band [{lo:.2f}, {hi:.2f}]); "
           f"NIS/dof {mc.nis_per_dof:.3f} (95 % band {mc.nis_bounds[0]:.3f}-"
           f"{mc.nis_bounds[1]:.3f})")
