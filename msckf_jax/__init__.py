@@ -42,7 +42,7 @@ _API = {
     "msckf_jax.pipeline.evaluation": ("Evaluation", "evaluate", "evaluate_files", "ate_rmse",
                                       "format_report"),
     "msckf_jax.pipeline.consistency": ("MonteCarlo", "batch_monte_carlo", "simulated_batch",
-                                       "batch_statistics", "chi2_bounds"),
+                                       "batch_statistics", "batch_yaw_nees", "chi2_bounds"),
     "msckf_jax.pipeline.runs": ("Run", "run_dataset", "replay_tracks", "open_sequence"),
     "msckf_jax.pipeline.sweep": ("load_sweep", "sweep", "run_task", "monte_carlo_on_dask"),
     "msckf_jax.cli.plots": ("plot_run", "plot_losses"),

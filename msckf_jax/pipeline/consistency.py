@@ -33,13 +33,25 @@ def perturbed_start(sim: Simulation, noise, rng):
     return nav_state(truth.t[0], np.asarray(q), truth.v_n[0] + dx[3:6], truth.p_n[0] + dx[6:9])
 
 
+def attitude_error(q_nb, q_true) -> np.ndarray:
+    """Rotation vector ``phi`` (..., 3) rad, in n, of ``R_true = exp([phi x]) R_est``: the
+    filter's attitude error (its third component: yaw, about the vertical)."""
+    R_true = np.asarray(quat_to_rot(jnp.asarray(q_true)))
+    R_est = np.asarray(quat_to_rot(jnp.asarray(q_nb)))
+    return np.asarray(so3_log(jnp.asarray(R_true @ np.swapaxes(R_est, -1, -2))))
+
+
+def yaw_nees(q_nb, P_imu, q_true) -> np.ndarray:
+    """NEES (1 dof) of the yaw error, any leading shape: ``q_nb`` (..., 4), ``P_imu``
+    (..., 15, 15)."""
+    return attitude_error(q_nb, q_true)[..., 2] ** 2 / np.asarray(P_imu)[..., 2, 2]
+
+
 def nees(p_n, q_nb, P_imu, p_true, q_true):
     """Position and orientation NEES (3 dof each) of estimates against the truth; any leading
     shape: ``p_n`` (..., 3) m, ``q_nb`` (..., 4), ``P_imu`` (..., 15, 15)."""
     dp = np.asarray(p_n) - p_true
-    R_true = np.asarray(quat_to_rot(jnp.asarray(q_true)))
-    R_est = np.asarray(quat_to_rot(jnp.asarray(q_nb)))
-    phi = np.asarray(so3_log(jnp.asarray(R_true @ np.swapaxes(R_est, -1, -2))))
+    phi = attitude_error(q_nb, q_true)
     P = np.asarray(P_imu)
 
     def quadratic(e, block):
@@ -90,14 +102,20 @@ class SimulatedBatch(NamedTuple):
     nav0: object  # `NavState`, leaves (R, ...): perturbed starts
 
 
-def simulated_runs(config: Config, runs: int, duration_s: float, seed: int = 0):
+def simulated_runs(config: Config, runs: int, duration_s: float, seed: int = 0,
+                   still_s: float = 0.0, max_features: int = 40):
     """``runs`` figure-eight flights of ``duration_s`` (s) with independent IMU, pixel noise,
     biases and maps (seeds ``seed`` on), and their starts perturbed from the initial covariance
-    (one generator seeded ``seed``, drawn in run order): two lists."""
-    traj = trajectory.figure_eight(max(duration_s, 20.0), R_bc=config.camera.R_bc)
+    (one generator seeded ``seed``, drawn in run order): two lists. ``still_s`` > 0: each
+    starts at rest for that long (`trajectory.still_start`, on the vertical through the
+    origin, so the velocity and position priors hold no yaw information); ``max_features``
+    tracked per frame."""
+    span = max(duration_s, 20.0)
+    traj = (trajectory.still_start(span, R_bc=config.camera.R_bc, still_s=still_s) if still_s > 0
+            else trajectory.figure_eight(span, R_bc=config.camera.R_bc))
     rng = np.random.default_rng(seed)
-    sims = [simulate(traj, config, seed=seed + r, duration_s=duration_s, prior_biases=True)
-            for r in range(runs)]
+    sims = [simulate(traj, config, seed=seed + r, duration_s=duration_s, prior_biases=True,
+                     max_features=max_features) for r in range(runs)]
     return sims, [perturbed_start(sim, config.noise, rng) for sim in sims]
 
 
@@ -108,9 +126,11 @@ def batch_of(sims: list, starts: list, config: Config) -> SimulatedBatch:
     return SimulatedBatch(sims, padded, stack(starts))
 
 
-def simulated_batch(config: Config, runs: int, duration_s: float, seed: int = 0):
+def simulated_batch(config: Config, runs: int, duration_s: float, seed: int = 0,
+                    still_s: float = 0.0, max_features: int = 40) -> SimulatedBatch:
     """The `simulated_runs` as one `SimulatedBatch`."""
-    return batch_of(*simulated_runs(config, runs, duration_s, seed), config)
+    return batch_of(*simulated_runs(config, runs, duration_s, seed, still_s, max_features),
+                    config)
 
 
 def statistics_inputs(batch: SimulatedBatch, out: ReplayResult) -> tuple:
@@ -128,6 +148,12 @@ def statistics_inputs(batch: SimulatedBatch, out: ReplayResult) -> tuple:
 def batch_statistics(batch: SimulatedBatch, out: ReplayResult) -> MonteCarlo:
     """`monte_carlo` statistics of a `replay_batch` result (`statistics_inputs`)."""
     return monte_carlo(*statistics_inputs(batch, out))
+
+
+def batch_yaw_nees(batch: SimulatedBatch, out: ReplayResult) -> np.ndarray:
+    """Yaw NEES (R, T) (1 dof) of a `replay_batch` result against the simulators' truth."""
+    _, q_nb, P_imu, _, q_true, _, _ = statistics_inputs(batch, out)
+    return yaw_nees(q_nb, P_imu, q_true)
 
 
 def replayed_runs(sims: list, starts: list, config: Config, noise=None) -> tuple:

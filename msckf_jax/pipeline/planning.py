@@ -74,13 +74,16 @@ class StillTest(NamedTuple):
     disparity_px: float  # px, largest median image motion of a still frame
     gravity: float  # m/s^2
     accel_sigma: float  # m/s^2/sqrt(Hz), accel noise density times the zero-motion multiplier
+    accel_bias_sigma: float = 0.0  # m/s^2, prior std of the accelerometer bias (per axis)
 
     def accel_still(self, window: ImuWindow) -> bool:
         """The mean specific force's magnitude is gravity's, within the 95 % bound of the
-        inflated white noise averaged over the window."""
+        inflated white noise averaged over the window and the bias prior (the host does not
+        know the filter's bias estimate; a bias along gravity shifts the magnitude)."""
         if window.window_s <= 0:
             return False
-        tolerance = Z975 * self.accel_sigma / math.sqrt(window.window_s)
+        tolerance = Z975 * math.sqrt(self.accel_sigma**2 / window.window_s
+                                     + self.accel_bias_sigma**2)
         return abs(float(np.linalg.norm(window.accel_mean_b)) - self.gravity) < tolerance
 
 
@@ -124,9 +127,10 @@ class TrackPlanner:
         due = set(lost)
         if self.slot_used[slot] and not replace:
             due |= {r for r in active if self.obs[r, slot]}
-        due = sorted(due, key=lambda r: (-int(self.obs[r].sum()), r))
+        # lost tracks first (they cannot wait), then the longest held
+        due = sorted(due, key=lambda r: (r not in lost, -int(self.obs[r].sum()), r))
         usable = [r for r in due if self.obs[r].sum() >= self.min_obs]
-        spill = usable[self.K:]  # the shortest: over this frame's capacity
+        spill = usable[self.K:]  # over this frame's capacity
         usable = usable[: self.K]
         deferred = {r for r in spill if r not in lost}  # still tracked: kept for a later update
         K = bucket_size(len(usable), self.K)
@@ -189,7 +193,8 @@ def planner_for(config: Config) -> TrackPlanner:
     fcfg = config.filter
     fu, fv = config.camera.intrinsics[:2]
     still = StillTest(fcfg.zupt_max_disparity_px, config.imu.gravity,
-                      fcfg.zupt_noise_multiplier * config.noise.accel_noise_density)
+                      fcfg.zupt_noise_multiplier * config.noise.accel_noise_density,
+                      config.noise.init_sigma_accel_bias)
     return TrackPlanner(fcfg.max_features, fcfg.max_clones, fcfg.max_update_features,
                         0.5 * (fu + fv), still, max_landmarks=fcfg.max_slam_features)
 

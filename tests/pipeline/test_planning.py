@@ -71,9 +71,9 @@ def test_without_landmark_slots_long_tracks_start_afresh():
 
 def test_tracks_over_the_update_capacity_wait_for_a_later_update():
     """Twelve tracks seen in every frame of a 4-clone window, update capacity 8: when the first
-    clone leaves all twelve are due; the eight longest-held rows are used, of the four over
-    capacity the two still tracked keep their rows (and observations) and are used at the next
-    frame, and only the two lost ones are dropped."""
+    clone leaves all twelve are due; the two lost ones are used first (they cannot wait), six
+    still-tracked ones fill the update, and the four over capacity keep their rows (and
+    observations) and are used at the next frame: nothing is dropped."""
     still = StillTest(disparity_px=0.5, gravity=9.81, accel_sigma=0.04)
     planner = TrackPlanner(max_features=16, max_clones=4, max_update=8, focal_px=100.0,
                            still=still)
@@ -85,14 +85,15 @@ def test_tracks_over_the_update_capacity_wait_for_a_later_update():
     ids = np.arange(12)
     for k in range(4):
         plan(k, ids)
-    rows = [planner.row_of_id[i] for i in range(12)]
+    rows = np.array([planner.row_of_id[i] for i in range(12)])
     p, stats = plan(4, ids[ids < 10])  # tracks 10 and 11 lost
-    assert stats.candidates == 12 and p.update_valid.sum() == 8
-    assert sorted(p.update_rows[p.update_valid]) == sorted(rows[:8])
-    assert stats.over_capacity == 2 and stats.too_short == 0
-    assert not p.clear[[rows[8], rows[9]]].any() and p.clear[[rows[10], rows[11]]].all()
-    assert p.seen[[rows[8], rows[9]]].all()
+    used = set(p.update_rows[p.update_valid].tolist())
+    assert stats.candidates == 12 and len(used) == 8 and {rows[10], rows[11]} <= used
+    assert stats.over_capacity == 0 and stats.too_short == 0
+    waiting = [r for r in rows[:10] if r not in used]
+    assert len(waiting) == 4 and not p.clear[waiting].any() and p.seen[waiting].all()
+    assert p.clear[sorted(used)].all()
     p, stats = plan(5, ids[ids < 10])
-    assert sorted(p.update_rows[p.update_valid]) == sorted(rows[8:10])
-    assert stats.candidates == 2 and stats.over_capacity == 0
-    assert planner.obs[[rows[8], rows[9]]].sum() == 2 * 1  # cleared after use, seen anew
+    assert sorted(p.update_rows[p.update_valid]) == sorted(waiting)
+    assert stats.candidates == 4 and stats.over_capacity == 0
+    assert planner.obs[waiting].sum() == 4 * 1  # cleared after use, seen anew

@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 
 from msckf_jax.datasets.groundtruth import poses
+from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_tracks
+from msckf_jax.pipeline.planning import imu_window, planner_for
 from msckf_jax.pipeline.replay import prepare
 from msckf_jax.sim import features, sequence, trajectory
 
@@ -42,11 +44,13 @@ def slow_flight(config):
     return _run(config, traj, 30.0, (0.03, 0.8), landmarks)
 
 
-@pytest.fixture(scope="module")
-def still_start(config):
-    """3 s at rest (vibration 0.02 rad/s, 0.3 m/s^2 per sample), then a figure-eight."""
+@pytest.fixture(scope="module", params=[3, 9], ids=["small bias", "bias along gravity"])
+def still_start(config, request):
+    """3 s at rest (vibration 0.02 rad/s, 0.3 m/s^2 per sample), then a figure-eight. Seed 9
+    draws an accelerometer bias of 1.9 sigma along gravity: the mean specific force's magnitude
+    is 0.19 m/s^2 off g, past a host test that ignored the bias prior (0.175 m/s^2)."""
     traj = trajectory.still_start(20.0, R_bc=config.camera.R_bc, still_s=3.0)
-    return _run(config, traj, 20.0, (0.02, 0.3))
+    return _run(config, traj, 20.0, (0.02, 0.3), seed=request.param)
 
 
 def test_never_fires_in_slow_flight(slow_flight):
@@ -81,3 +85,21 @@ def test_a_still_camera_does_not_fill_the_window(still_start, config):
     assert len(np.unique(slots)) <= 3 < config.filter.max_clones
     moving = np.asarray(plans.slot)[speed > 0.3]
     assert len(np.unique(moving)) == config.filter.max_clones
+
+
+def test_the_host_test_allows_for_the_accelerometer_bias_prior(config):
+    """On the biased still start (seed 9) the 0.2 s means' magnitude is off g by more than the
+    noise-only bound, which would refuse every still frame; the bound with the bias prior
+    (``noise.init_sigma_accel_bias``) accepts them."""
+    traj = trajectory.still_start(20.0, R_bc=config.camera.R_bc, still_s=3.0)
+    sim = sequence.simulate(traj, config, seed=9, duration_s=3.0, prior_biases=True,
+                            vibration=(0.02, 0.3), pixel_noise_px=PIXEL_NOISE_PX)
+    imu = ImuSamples(sim.imu.t, sim.imu.gyro_b, sim.imu.accel_b)
+    windows = [imu_window(imu, t, config.filter.zupt_window_s) for t in np.arange(0.5, 2.9, 0.1)]
+    test = planner_for(config).still
+    noise_only = test._replace(accel_bias_sigma=0.0)
+    offset = np.mean([np.linalg.norm(w.accel_mean_b) - config.imu.gravity for w in windows])
+    bound = 1.96 * noise_only.accel_sigma / np.sqrt(config.filter.zupt_window_s)
+    assert offset > bound
+    assert np.mean([noise_only.accel_still(w) for w in windows]) < 0.3
+    assert all(test.accel_still(w) for w in windows)
