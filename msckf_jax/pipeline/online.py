@@ -12,10 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from msckf_jax.config import Config, FilterConfig
-from msckf_jax.core.augment import camera_pose
 from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.filter import make_filter
-from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.core.slam import landmark_positions
 from msckf_jax.core.state import (
     CORE_DIM,
@@ -30,6 +28,7 @@ from msckf_jax.core.state import (
 from msckf_jax.datasets.sequence import ImuSamples, Sequence, prefetched
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
+from msckf_jax.frontend.prediction import camera_rotation, gyro_rotation_b
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
 from msckf_jax.pipeline.planning import (
     frame_chunks,
@@ -102,7 +101,7 @@ def run_tracks(tracks: TrackSequence, config: Config, nav0: NavState, noise=None
     """Run the filter from ``nav0`` over the pre-tracked frames at or after ``nav0.t``."""
     frames = frames_by_index(tracks)
     return run_frames(imu_frame_times(tracks.frame_t, config), tracks.imu(),
-                      lambda k, state: frames[k], config, nav0, noise, progress)
+                      lambda k, nav: frames[k], config, nav0, noise, progress)
 
 
 def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState, noise=None,
@@ -110,8 +109,11 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     """The filter from ``nav0`` over the frames at ``frame_t`` (s, on the IMU clock:
     `imu_frame_times`) at or after ``nav0.t``.
 
-    ``observe(k, state) -> (ids, xy)``: the features of frame ``k``, given the filter state
-    propagated to its time. ``progress(t, nav)`` is called once per frame with its estimate;
+    ``observe(k, nav) -> (ids, xy)``: the features of frame ``k``, given the latest estimate
+    the host has read back (`NavState`, for the gyro drift of a rotation prediction). Frame
+    ``k + 1`` is observed while the device updates frame ``k`` (JAX dispatches asynchronously),
+    so a frontend's tracking overlaps the backend. ``progress(t, nav)`` is called once per
+    frame with its estimate;
     ``warn(message)`` when the filter diverges and is reset (re-initialized at its last finite
     estimate with the initial covariance and an empty window), and at each IMU gap over
     ``imu.max_gap_s``: one up to ``imu.max_bridge_s`` is propagated across (the covariance
@@ -124,7 +126,6 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     state, plans = filt.init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
     out_t, out_p, out_q, out_v, out_s, out_l, reports, calib = [], [], [], [], [], [], [], []
-    no_landmarks = np.zeros((0, 3))
     too_short, over_capacity, resets, restarts, gated_streak = 0, 0, 0, 0, 0
     good_nav = jax.device_get(nav0)
     t_now = float(nav0.t)
@@ -135,6 +136,11 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame):
             state = filt.propagate(state, chunk, noise)
         return state
+
+    observed = {}  # frame index -> features observed ahead, during the previous update
+
+    def observation(k):
+        return observed.pop(k) if k in observed else observe(k, good_nav)
 
     start = time.perf_counter()
     for k in range(first, len(frame_t)):
@@ -159,14 +165,14 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             break
         state = propagate(state, t_now, t_frame)
         t_now = t_frame
-        plan, stats = plans.plan(*observe(k, state),
-                                 imu_window(imu, t_frame, fcfg.zupt_window_s))
+        plan, stats = plans.plan(*observation(k), imu_window(imu, t_frame, fcfg.zupt_window_s))
         too_short += stats.too_short
         over_capacity += stats.over_capacity
         state, report = filt.on_frame(state, plan, noise)
-        nav, P_core, report, points, calib_now = jax.device_get((
-            state.nav, state.P[:CORE_DIM, :CORE_DIM], report,
-            landmark_positions(state) if fcfg.max_slam_features else no_landmarks, state.calib))
+        observed.clear()
+        if k + 1 < len(frame_t) and frame_t[k + 1] <= imu.t[-1]:
+            observed[k + 1] = observe(k + 1, good_nav)  # while the device updates frame k
+        (nav, P_core, points, calib_now), report = jax.device_get((frame_output(state), report))
         fused = report.used > 0 or report.slam_used > 0
         gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
         P_imu = P_core[:IMU_DIM, :IMU_DIM]
@@ -177,8 +183,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
                  "reset")
             state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
-            nav, P_core, calib_now = jax.device_get((state.nav, state.P[:CORE_DIM, :CORE_DIM],
-                                                     state.calib))
+            nav, P_core, _, calib_now = jax.device_get(frame_output(state))
             P_imu = P_core[:IMU_DIM, :IMU_DIM]
         good_nav = nav
         out_t.append(t_frame)
@@ -201,24 +206,24 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                      too_short, over_capacity, resets, restarts, wall)
 
 
+@jax.jit
+def frame_output(state: FilterState):
+    """What the host keeps of each frame, in one call: the navigation state, the covariance of
+    the IMU and calibration block, each landmark slot's point in n (m, NaN: empty; (0, 3)
+    without landmark slots) and the calibration."""
+    points = (landmark_positions(state) if state.landmarks.valid.shape[0]
+              else jnp.zeros((0, 3)))
+    return state.nav, state.P[:CORE_DIM, :CORE_DIM], points, state.calib
+
+
 def warn_stderr(message: str) -> None:
     """Print ``message`` as a msckf-jax warning on stderr."""
     print(f"msckf-jax: warning: {message}", file=sys.stderr)
 
 
-@jax.jit
-def camera_rotation_since_last_clone(state: FilterState, R_bc, p_bc):
-    """``R_cp``: rotation from the latest clone's camera (p) to the camera at the filter's
-    current, propagated pose (c), bias-corrected by the filter; and whether a clone exists."""
-    clones = state.clones
-    last = jnp.argmax(jnp.where(clones.valid, clones.frame, -1))
-    q_nc, _ = camera_pose(state.nav.q_nb, state.nav.p_n, R_bc, p_bc)
-    return quat_to_rot(q_nc).T @ quat_to_rot(clones.q_nc[last]), jnp.any(clones.valid)
-
-
 class Lookahead:
-    """``observe(k, state)`` that can also be asked for frames before the filter runs
-    (``ahead(k)``, with ``state`` None): those are kept and served again, in order, when the
+    """``observe(k, nav)`` that can also be asked for frames before the filter runs
+    (``ahead(k)``, with ``nav`` None): those are kept and served again, in order, when the
     filter reaches them, so a frontend that reads its images once sees each frame once."""
 
     def __init__(self, observe):
@@ -229,23 +234,28 @@ class Lookahead:
             self.cache[k] = self.observe(k, None)
         return self.cache[k]
 
-    def __call__(self, k: int, state: FilterState):
+    def __call__(self, k: int, nav: NavState | None):
         if k in self.cache:
             return self.cache.pop(k)
-        return self.observe(k, state)
+        return self.observe(k, nav)
 
 
 class OnlineFrontend:
-    """``observe(k, state)`` for `run_frames` over a `Sequence`'s images, read ahead on a
-    thread (`prefetched`; ``seconds["read"]`` is the time spent waiting for them); ``state``
-    None: tracked without the filter's predicted rotation."""
+    """``observe(k, nav)`` for `run_frames` over a `Sequence`'s images, read ahead on a thread
+    (`prefetched`; ``seconds["read"]`` is the time spent waiting for them), each tracked with
+    the rotation since the previous tracked image predicted by the gyro ``imu``, less the
+    drift estimate ``nav.bg_b``; ``nav`` None: tracked without a prediction."""
 
-    def __init__(self, sequence: Sequence, config: Config, tracker: TrackerConfig | None = None):
+    def __init__(self, sequence: Sequence, config: Config, imu: ImuSamples,
+                 tracker: TrackerConfig | None = None):
         self.frames = prefetched(sequence.frames())
+        self.imu = imu
+        self.t_imu = imu_frame_times(sequence.frame_times(), config)  # frame times, IMU clock
+        self.previous: int | None = None  # the frame tracked last
         self.tracker = tracker or TrackerConfig(max_features=config.filter.max_features)
         self.cam = camera_from_config(config.camera)
         self.resolution = tuple(config.camera.resolution)
-        self.R_bc, self.p_bc = config.camera.R_bc, config.camera.p_bc
+        self.R_bc = config.camera.R_bc
         self.frame_t = sequence.frame_times()
         self.track_state = None
         self.seconds = {"read": 0.0, "frontend": 0.0}
@@ -265,20 +275,25 @@ class OnlineFrontend:
         self.seconds["read"] += time.perf_counter() - start
         return frame.image
 
-    def __call__(self, k: int, state: FilterState):
+    def _rotation(self, k: int, nav: NavState) -> np.ndarray:
+        """``R_cp`` from the previous tracked image's camera to frame ``k``'s."""
+        t0, t1 = float(self.t_imu[self.previous]), float(self.t_imu[k])
+        lo = max(int(np.searchsorted(self.imu.t, t0)) - 1, 0)
+        hi = int(np.searchsorted(self.imu.t, t1)) + 1
+        R_b0b1 = gyro_rotation_b(self.imu.t[lo:hi], self.imu.gyro_b[lo:hi], t0, t1,
+                                 np.asarray(nav.bg_b))
+        return camera_rotation(R_b0b1, self.R_bc)
+
+    def __call__(self, k: int, nav: NavState | None):
         image = self._image(k)
         start = time.perf_counter()
         if self.track_state is None:
             self.track_state, tracks = initial_state(self.tracker, self.cam, image)
-        elif state is None:  # before the filter runs (dynamic initialization): no prediction
-            self.track_state, tracks = track_frame(self.tracker, self.cam, self.track_state,
-                                                   image, None)
-        else:
-            R_cp, has_clone = jax.device_get(
-                camera_rotation_since_last_clone(state, self.R_bc, self.p_bc))
-            R_cp = R_cp if has_clone else None
+        else:  # before the filter runs (dynamic initialization): no prediction
+            R_cp = None if nav is None else self._rotation(k, nav)
             self.track_state, tracks = track_frame(self.tracker, self.cam, self.track_state,
                                                    image, R_cp)
+        self.previous = k
         self.seconds["frontend"] += time.perf_counter() - start
         self.featureless_frames += int(len(tracks.ids) < 10)
         return tracks.ids, tracks.xy_n

@@ -27,7 +27,6 @@ its own state before it applies a zero-velocity update (`msckf_jax.core.update`)
 import math
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
 from msckf_jax.config import Config
@@ -100,7 +99,7 @@ class TrackPlanner:
         self.landmark_of_id: dict[int, int] = {}
         self.landmark_free = list(range(max_landmarks - 1, -1, -1))
         self.obs = np.zeros((max_features, max_clones), dtype=bool)
-        self.last_xy: dict[int, np.ndarray] = {}
+        self.last_ids, self.last_xy = np.zeros(0, dtype=int), np.zeros((0, 2))  # last frame
         self.slot_used = np.zeros(max_clones, dtype=bool)
         self.frame = 0  # frames planned
         self.cloned = 0  # frames that took a new slot
@@ -109,10 +108,12 @@ class TrackPlanner:
     def plan(self, ids, xy, window: ImuWindow) -> tuple[FramePlan, PlanStats]:
         """Plan the next frame, whose features are ``ids`` (n,) at ``xy`` (n, 2), with the IMU
         means before it."""
-        ids = [int(i) for i in ids]
+        id_array = np.asarray(ids, dtype=int).reshape(-1)
+        ids = id_array.tolist()
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-        moved = [np.linalg.norm(p - self.last_xy[i]) * self.focal_px
-                 for i, p in zip(ids, xy) if i in self.last_xy]
+        _, now, before = np.intersect1d(id_array, self.last_ids, assume_unique=True,
+                                        return_indices=True)
+        moved = np.linalg.norm(xy[now] - self.last_xy[before], axis=1) * self.focal_px
         disparity = float(np.median(moved)) if len(moved) >= 5 else np.inf
         still = disparity < self.still.disparity_px and self.still.accel_still(window)
         replace = still and self.newest is not None
@@ -122,7 +123,8 @@ class TrackPlanner:
         for i in [i for i in self.landmark_of_id if i not in current]:
             landmark_drop[self.landmark_of_id[i]] = True
             self.landmark_free.append(self.landmark_of_id.pop(i))
-        active = [r for r in self.row_of_id.values() if self.obs[r].any()]
+        has_obs = self.obs.any(axis=1)
+        active = [r for r in self.row_of_id.values() if has_obs[r]]
         lost = {r for i, r in self.row_of_id.items() if i not in current}
         due = set(lost)
         if self.slot_used[slot] and not replace:
@@ -158,7 +160,7 @@ class TrackPlanner:
         landmark_seen = np.zeros(self.L, dtype=bool)
         landmark_xy = np.zeros((self.L, 2))
         overflow = 0
-        self.last_xy = dict(zip(ids, xy))
+        self.last_ids, self.last_xy = id_array, xy
         for i, p in zip(ids, xy):
             if i in self.landmark_of_id:
                 landmark_seen[self.landmark_of_id[i]] = True
@@ -250,7 +252,7 @@ def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int) -> l
         part = slice(start, start + capacity)
         n = len(dt[part])
         d[:n], m[:n] = dt[part], mean[part]
-        chunks.append(ImuChunk(jnp.asarray(d), jnp.asarray(m[:, :3]), jnp.asarray(m[:, 3:])))
+        chunks.append(ImuChunk(d, m[:, :3], m[:, 3:]))  # host arrays: moved at the call
     return chunks
 
 

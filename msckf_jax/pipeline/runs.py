@@ -189,7 +189,7 @@ def replay_tracks(tracks_path, config_path=None, gt_path=None, init=None, out_di
     imu = check_imu(tracks.imu(), str(tracks_path))
     gt = load_groundtruth(gt_path) if gt_path else None
     frames = frames_by_index(tracks)
-    run = execute(config, str(tracks_path), imu, tracks.frame_t, lambda k, state: frames[k], gt,
+    run = execute(config, str(tracks_path), imu, tracks.frame_t, lambda k, nav: frames[k], gt,
                   gt_path, init, out_dir, show_progress)
     return write_metrics(run, out_dir)
 
@@ -221,7 +221,7 @@ def run_dataset(dataset, config_path=None, gt_path=None, init=None, out_dir="out
         warn_stderr(f"{sequence.source}: {int(gaps.sum())} gaps in the image stream (dropped "
                     f"frames), first after t = {frame_t[np.argmax(gaps)]:.3f} s; the filter "
                     "propagates across them")
-    frontend = OnlineFrontend(sequence, config)
+    frontend = OnlineFrontend(sequence, config, imu)
     start = time.perf_counter()
     run = execute(config, sequence.source, imu, frame_t, frontend, gt,
                   gt_path or sequence.source, init, out_dir, show_progress)
