@@ -101,7 +101,8 @@ class FilterState(NamedTuple):
 
 
 class ImuChunk(NamedTuple):
-    """IMU intervals between two frames, padded to a fixed capacity (``dt = 0`` is padding)."""
+    """IMU intervals between two frames, padded to a fixed capacity (``dt = 0`` is padding);
+    host (numpy) or device arrays."""
 
     dt: jnp.ndarray  # (K,) s, length of each interval
     gyro_b: jnp.ndarray  # (K, 3) rad/s, mean measured rate over the interval

@@ -34,7 +34,7 @@ from msckf_jax.core.geometry import level_rotation, rot_to_quat
 from msckf_jax.core.state import NavState, nav_state
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.errors import NotInitializedError
-from msckf_jax.pipeline.planning import imu_chunks
+from msckf_jax.pipeline.planning import imu_around, imu_chunks
 
 
 class DynamicInit(NamedTuple):
@@ -66,10 +66,8 @@ def preintegrate(imu: ImuSamples, t_frames, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0
     R, dv, dp = np.eye(3), np.zeros(3), np.zeros(3)
     out_R, out_p = [R], [dp]
     for t0, t1 in zip(t_frames[:-1], t_frames[1:]):
-        lo = max(int(np.searchsorted(imu.t, t0)) - 1, 0)
-        hi = int(np.searchsorted(imu.t, t1)) + 1
-        (chunk,) = imu_chunks(imu.t[lo:hi], imu.gyro_b[lo:hi], imu.accel_b[lo:hi], t0, t1,
-                              capacity=hi - lo + 2)
+        around = imu_around(imu, t0, t1)
+        (chunk,) = imu_chunks(*around, t0, t1, capacity=len(around.t) + 2)
         for dt, w, f in zip(*(np.asarray(x) for x in chunk)):
             if dt <= 0:
                 continue

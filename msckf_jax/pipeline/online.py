@@ -33,6 +33,7 @@ from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
 from msckf_jax.pipeline.planning import (
     frame_chunks,
     frames_by_index,
+    imu_around,
     imu_frame_times,
     imu_gaps,
     imu_window,
@@ -137,10 +138,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             state = filt.propagate(state, chunk, noise)
         return state
 
-    observed = {}  # frame index -> features observed ahead, during the previous update
-
-    def observation(k):
-        return observed.pop(k) if k in observed else observe(k, good_nav)
+    ahead = None  # (k, features) of the frame observed during the previous update
 
     start = time.perf_counter()
     for k in range(first, len(frame_t)):
@@ -165,13 +163,14 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             break
         state = propagate(state, t_now, t_frame)
         t_now = t_frame
-        plan, stats = plans.plan(*observation(k), imu_window(imu, t_frame, fcfg.zupt_window_s))
+        features = ahead[1] if ahead is not None and ahead[0] == k else observe(k, good_nav)
+        plan, stats = plans.plan(*features, imu_window(imu, t_frame, fcfg.zupt_window_s))
         too_short += stats.too_short
         over_capacity += stats.over_capacity
         state, report = filt.on_frame(state, plan, noise)
-        observed.clear()
+        ahead = None
         if k + 1 < len(frame_t) and frame_t[k + 1] <= imu.t[-1]:
-            observed[k + 1] = observe(k + 1, good_nav)  # while the device updates frame k
+            ahead = (k + 1, observe(k + 1, good_nav))  # while the device updates frame k
         (nav, P_core, points, calib_now), report = jax.device_get((frame_output(state), report))
         fused = report.used > 0 or report.slam_used > 0
         gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
@@ -250,13 +249,13 @@ class OnlineFrontend:
                  tracker: TrackerConfig | None = None):
         self.frames = prefetched(sequence.frames())
         self.imu = imu
-        self.t_imu = imu_frame_times(sequence.frame_times(), config)  # frame times, IMU clock
         self.previous: int | None = None  # the frame tracked last
         self.tracker = tracker or TrackerConfig(max_features=config.filter.max_features)
         self.cam = camera_from_config(config.camera)
         self.resolution = tuple(config.camera.resolution)
         self.R_bc = config.camera.R_bc
         self.frame_t = sequence.frame_times()
+        self.t_imu = imu_frame_times(self.frame_t, config)  # the same on the IMU clock
         self.track_state = None
         self.seconds = {"read": 0.0, "frontend": 0.0}
         self.featureless_frames = 0
@@ -278,10 +277,8 @@ class OnlineFrontend:
     def _rotation(self, k: int, nav: NavState) -> np.ndarray:
         """``R_cp`` from the previous tracked image's camera to frame ``k``'s."""
         t0, t1 = float(self.t_imu[self.previous]), float(self.t_imu[k])
-        lo = max(int(np.searchsorted(self.imu.t, t0)) - 1, 0)
-        hi = int(np.searchsorted(self.imu.t, t1)) + 1
-        R_b0b1 = gyro_rotation_b(self.imu.t[lo:hi], self.imu.gyro_b[lo:hi], t0, t1,
-                                 np.asarray(nav.bg_b))
+        around = imu_around(self.imu, t0, t1)
+        R_b0b1 = gyro_rotation_b(around.t, around.gyro_b, t0, t1, np.asarray(nav.bg_b))
         return camera_rotation(R_b0b1, self.R_bc)
 
     def __call__(self, k: int, nav: NavState | None):
@@ -289,7 +286,7 @@ class OnlineFrontend:
         start = time.perf_counter()
         if self.track_state is None:
             self.track_state, tracks = initial_state(self.tracker, self.cam, image)
-        else:  # before the filter runs (dynamic initialization): no prediction
+        else:  # nav None: before the filter runs (dynamic initialization), no prediction
             R_cp = None if nav is None else self._rotation(k, nav)
             self.track_state, tracks = track_frame(self.tracker, self.cam, self.track_state,
                                                    image, R_cp)

@@ -123,15 +123,15 @@ class TrackPlanner:
         for i in [i for i in self.landmark_of_id if i not in current]:
             landmark_drop[self.landmark_of_id[i]] = True
             self.landmark_free.append(self.landmark_of_id.pop(i))
-        has_obs = self.obs.any(axis=1)
-        active = [r for r in self.row_of_id.values() if has_obs[r]]
+        held = self.obs.sum(axis=1)  # observations in the window, per row
+        active = [r for r in self.row_of_id.values() if held[r]]
         lost = {r for i, r in self.row_of_id.items() if i not in current}
         due = set(lost)
         if self.slot_used[slot] and not replace:
             due |= {r for r in active if self.obs[r, slot]}
         # lost tracks first (they cannot wait), then the longest held
-        due = sorted(due, key=lambda r: (r not in lost, -int(self.obs[r].sum()), r))
-        usable = [r for r in due if self.obs[r].sum() >= self.min_obs]
+        due = sorted(due, key=lambda r: (r not in lost, -int(held[r]), r))
+        usable = [r for r in due if held[r] >= self.min_obs]
         spill = usable[self.K:]  # over this frame's capacity
         usable = usable[: self.K]
         deferred = {r for r in spill if r not in lost}  # still tracked: kept for a later update
@@ -144,7 +144,7 @@ class TrackPlanner:
         promoted = []
         for k, r in enumerate(usable):
             if (self.landmark_free and r not in lost
-                    and self.obs[r].sum() >= max(self.min_obs, self.N // 2)):
+                    and held[r] >= max(self.min_obs, self.N // 2)):
                 promote[k], promote_slot[k] = True, self.landmark_free.pop()
                 self.landmark_of_id[id_of_row[r]] = int(promote_slot[k])
                 promoted.append(id_of_row[r])
@@ -262,8 +262,12 @@ def imu_gaps(imu: ImuSamples, max_gap_s: float) -> list[tuple[float, float]]:
     return [(float(imu.t[i]), float(imu.t[i + 1])) for i in k]
 
 
+def imu_around(imu: ImuSamples, t0: float, t1: float) -> ImuSamples:
+    """The samples covering ``[t0, t1]`` (s): those inside and one either side."""
+    span = slice(max(int(np.searchsorted(imu.t, t0)) - 1, 0), int(np.searchsorted(imu.t, t1)) + 1)
+    return ImuSamples(imu.t[span], imu.gyro_b[span], imu.accel_b[span])
+
+
 def frame_chunks(imu: ImuSamples, t0: float, t1: float, capacity: int) -> list[ImuChunk]:
     """`imu_chunks` of the samples around ``[t0, t1]`` (s): the IMU from one frame to the next."""
-    lo = max(int(np.searchsorted(imu.t, t0)) - 1, 0)
-    hi = int(np.searchsorted(imu.t, t1)) + 1
-    return imu_chunks(imu.t[lo:hi], imu.gyro_b[lo:hi], imu.accel_b[lo:hi], t0, t1, capacity)
+    return imu_chunks(*imu_around(imu, t0, t1), t0, t1, capacity)
