@@ -5,9 +5,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from msckf_jax.config import CameraConfig, default_config_path, load_config
+from msckf_jax.core import camera as C
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, so3_exp
 from msckf_jax.core.state import CLONE_DIM, CORE_DIM, LANDMARK_DIM, initial_state, nav_state
 from msckf_jax.datasets.groundtruth import GroundTruth
+
+EUROC = load_config(default_config_path()).camera
+# A fisheye lens: TUM-VI cam0's equidistant coefficients at a focal length that puts the
+# image corners at 73 degrees off axis (inside the pinhole half-space).
+FISHEYE = CameraConfig(
+    model="pinhole",
+    distortion_model="equidistant",
+    intrinsics=(350.0, 350.0, 376.0, 240.0),
+    distortion_coeffs=(0.0034823894022493434, 0.0007150348452162257, -0.0020532361418706202,
+                       0.00020293673591811182),
+    resolution=(752, 480),
+    T_body_cam=tuple(tuple(row) for row in np.eye(4)),
+)
+CAMERAS = {"radtan": C.camera_from_config(EUROC), "equidistant": C.camera_from_config(FISHEYE)}
+
+
+def all_pixels(cam) -> np.ndarray:
+    """Every pixel (H W, 2) of ``cam``'s image, row by row."""
+    w, h = cam.resolution
+    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    return np.stack([u.ravel(), v.ravel()], axis=-1)
+
 
 N_POSES = 601  # 30 s at 20 Hz, as a run of the shipped tracks
 

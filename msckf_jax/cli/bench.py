@@ -196,20 +196,17 @@ def bench_monte_carlo(config, runs=32, duration_s=10.0, workers=0) -> dict:
     return out
 
 
-def _process(args, env, log) -> tuple[float, float]:
-    """Wall seconds and peak resident memory (MiB) of the process ``python -m msckf_jax ARGS``
-    (its stderr to the file ``log``); RuntimeError with the end of its log when it fails."""
+def _process(args, env, log) -> float:
+    """Wall seconds of the process ``python -m msckf_jax ARGS`` (its stderr to the file
+    ``log``); RuntimeError with the end of its log when it fails."""
     start = time.perf_counter()
     with open(log, "w") as stderr:
-        proc = subprocess.Popen([sys.executable, "-m", "msckf_jax", *args], env=env,
-                                stdout=subprocess.DEVNULL, stderr=stderr)
-        _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - start
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode != 0:
+        done = subprocess.run([sys.executable, "-m", "msckf_jax", *args], env=env,
+                              stdout=subprocess.DEVNULL, stderr=stderr)
+    if done.returncode != 0:
         raise RuntimeError(f"msckf-jax {' '.join(args)} failed: "
                            f"{Path(log).read_text().strip()[-500:]}")
-    return wall, usage.ru_maxrss / 1024
+    return time.perf_counter() - start
 
 
 def bench_end_to_end(seconds: float = 60.0) -> dict:
@@ -220,13 +217,15 @@ def bench_end_to_end(seconds: float = 60.0) -> dict:
         log = Path(tmp) / "stderr.txt"
         _process(["simulate", "--out", tmp, "--mode", "images", "--duration", str(seconds)],
                  env, log)
-        runs = [_process(["run", tmp, "--init", "gt", "--out", str(Path(tmp) / f"out{k}")],
-                         env, log) for k in range(2)]
-        metrics = json.loads((Path(tmp) / "out1" / "metrics.json").read_text())
-    (first_s, first_mb), (second_s, second_mb) = runs
+        first_s, second_s = (
+            _process(["run", tmp, "--init", "gt", "--out", str(Path(tmp) / f"out{k}")], env, log)
+            for k in range(2))
+        first, metrics = (json.loads((Path(tmp) / f"out{k}" / "metrics.json").read_text())
+                          for k in range(2))
     split = metrics["seconds"]
     return {"e2e_seconds": seconds, "e2e_first_run_s": first_s, "e2e_second_run_s": second_s,
-            "e2e_realtime_factor": seconds / second_s, "e2e_peak_mb": max(first_mb, second_mb),
+            "e2e_realtime_factor": seconds / second_s,
+            "e2e_peak_mb": max(first["peak_memory_mb"], metrics["peak_memory_mb"]),
             "e2e_reading_s": split["reading"], "e2e_frontend_s": split["frontend"],
             "e2e_backend_s": split["backend"], "e2e_ate_m": metrics["ate_rmse_m"]}
 

@@ -169,26 +169,3 @@ def undistort(cam: Camera, uv):
 def undistort_jacobian(cam: Camera, uv):
     """``d xy_n / d uv`` (..., 2, 2) in 1/px: the inverse distortion Jacobian over the focal."""
     return _inverse2(distort_jacobian(cam, undistort(cam, uv))) / cam.intrinsics[None, :2]
-
-
-_undistort_jit = jax.jit(undistort)
-_project_normalized_jit = jax.jit(project_normalized)
-
-
-def _padded_call(fn, cam: Camera, points: np.ndarray) -> np.ndarray:
-    """``fn(cam, points)`` on (N, 2) host points, padded to a power of two (few compilations)."""
-    n = len(points)
-    size = max(64, 1 << max(n - 1, 0).bit_length())
-    padded = np.zeros((size, 2))
-    padded[:n] = points
-    return np.array(np.asarray(fn(cam, jnp.asarray(padded)))[:n])
-
-
-def undistort_points(cam: Camera, uv: np.ndarray) -> np.ndarray:
-    """Host-side `undistort`: (N, 2) pixels -> (N, 2) undistorted normalized, float64 numpy."""
-    return _padded_call(_undistort_jit, cam, np.asarray(uv, dtype=np.float64))
-
-
-def project_points_normalized(cam: Camera, xy_n: np.ndarray) -> np.ndarray:
-    """Host-side `project_normalized`: (N, 2) undistorted normalized -> (N, 2) pixels."""
-    return _padded_call(_project_normalized_jit, cam, np.asarray(xy_n, dtype=np.float64))

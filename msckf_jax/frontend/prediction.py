@@ -9,7 +9,8 @@ so a point ``X_p`` (m, previous camera frame) is ``X_c = R_cp X_p + p_cp``.
 import cv2
 import numpy as np
 
-from msckf_jax.core.camera import Camera, project_points_normalized
+from msckf_jax.core.camera import Camera
+from msckf_jax.frontend.lens import project_points_normalized
 
 
 def gyro_rotation_b(t_imu_s, gyro_b, t0_s: float, t1_s: float, bias_b=None) -> np.ndarray:

@@ -17,8 +17,9 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from msckf_jax.core.camera import Camera, undistort_points
+from msckf_jax.core.camera import Camera
 from msckf_jax.frontend import features
+from msckf_jax.frontend.lens import undistort_points
 from msckf_jax.frontend.prediction import predict_pixels
 from msckf_jax.frontend.ransac import two_point_ransac
 
@@ -67,6 +68,19 @@ class FrameTracks(NamedTuple):
     uv: np.ndarray  # (N, 2) px, distorted image
     xy_n: np.ndarray  # (N, 2) undistorted normalized coordinates
     ages: np.ndarray  # (N,) int64
+
+
+@contextlib.contextmanager
+def opencv_threads(n: int):
+    """OpenCV's thread count set to ``n`` inside the block, restored after. One thread when
+    the filter runs beside the frontend on a small CPU: split over two, KLT waits for the
+    half whose core the filter holds."""
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(previous)
 
 
 @contextlib.contextmanager

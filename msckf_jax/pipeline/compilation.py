@@ -1,10 +1,17 @@
 """JAX's persistent compilation cache: where compiled programs are kept between processes (a
-second run, or every sweep worker, compiles nothing already compiled)."""
+second run, or every sweep worker, compiles nothing already compiled); and the online filter's
+traced programs kept beside them (`stored`), so a second run does not trace them either."""
 
+import functools
+import hashlib
+import importlib
+import json
 import os
 from pathlib import Path
 
 import jax
+import jaxlib
+import numpy as np
 
 
 def cache_dir() -> Path:
@@ -20,3 +27,105 @@ def enable_compilation_cache(directory) -> None:
     """JAX's persistent compilation cache in ``directory``, for every compiled program."""
     jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+@functools.cache
+def _source_digest() -> str:
+    """Digest of jax's version and the package's source: a stored program is used only by the
+    code that traced it."""
+    digest = hashlib.sha256(f"{jax.__version__} {jaxlib.__version__}".encode())
+    for path in sorted(Path(__file__).parents[1].rglob("*.py")):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _named_tuples(treedef) -> set[type]:
+    """The NamedTuple classes of a pytree structure; TypeError for another custom node."""
+    node = treedef.node_data()
+    found = set()
+    if node is not None and node[0] not in (tuple, list, dict, type(None)):
+        if not (issubclass(node[0], tuple) and hasattr(node[0], "_fields")):
+            raise TypeError(f"{node[0]} is not a NamedTuple")
+        found.add(node[0])
+    for child in jax.tree_util.treedef_children(treedef):
+        found |= _named_tuples(child)
+    return found
+
+
+_SERIALIZABLE: set[type] = set()
+
+
+def _serializable(classes) -> None:
+    """Let `jax.export` serialize pytrees of these NamedTuple classes (once per process)."""
+    for cls in set(classes) - _SERIALIZABLE:
+        jax.export.register_namedtuple_serialization(
+            cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}")
+        _SERIALIZABLE.add(cls)
+
+
+def _signature(args):
+    leaves, treedef = jax.tree.flatten(args)
+    return treedef, tuple((np.shape(x), x.dtype if hasattr(x, "dtype") else np.result_type(x))
+                          for x in leaves)
+
+
+class StoredProgram:
+    """A `jax.jit` function whose traced programs (`jax.export`, one per input signature) are
+    kept in ``directory``: a later process calls them without tracing or lowering the Python
+    function again (seconds per program), and the persistent compilation cache then finds the
+    compiled code. ``key`` names what the function closes over (its static settings)."""
+
+    def __init__(self, jitted, directory, key: str):
+        self.jitted, self.directory, self.key = jitted, Path(directory), key
+        self.programs = {}
+
+    def _load_or_export(self, args):
+        name = getattr(self.jitted, "__name__", "program")
+        digest = hashlib.sha256(f"{self.key} {jax.default_backend()} {_source_digest()} "
+                                f"{_signature(args)}".encode())
+        path = self.directory / f"{name}-{digest.hexdigest()[:32]}"
+        classes = _named_tuples(jax.tree.structure(args))
+        try:
+            names = json.loads(path.with_suffix(".json").read_text())
+            _serializable(classes | {_class(n) for n in names})
+            return jax.export.deserialize(bytearray(path.with_suffix(".bin").read_bytes()))
+        except Exception:  # noqa: BLE001 (not stored yet, or unreadable: traced again)
+            pass
+        _serializable(classes)
+        exported = jax.export.export(self.jitted)(*args)
+        outputs = _named_tuples(exported.out_tree)
+        _serializable(outputs)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        # each file whole or absent (processes may share the directory); the list last
+        _write_whole(path.with_suffix(".bin"), exported.serialize())
+        _write_whole(path.with_suffix(".json"), json.dumps(
+            sorted(f"{c.__module__}:{c.__qualname__}" for c in classes | outputs)).encode())
+        return exported
+
+    def __call__(self, *args):
+        signature = _signature(args)
+        program = self.programs.get(signature)
+        if program is None:
+            program = self.programs[signature] = jax.jit(self._load_or_export(args).call)
+        return program(*args)
+
+
+def _write_whole(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` by renaming a finished temporary file over it."""
+    partial = path.with_name(f"{path.name}.{os.getpid()}.part")
+    partial.write_bytes(data)
+    os.replace(partial, path)
+
+
+def _class(name: str) -> type:
+    module, qualname = name.split(":")
+    return getattr(importlib.import_module(module), qualname)
+
+
+def stored(jitted, key: str):
+    """``jitted`` as a `StoredProgram` in the compilation cache's directory when the cache is
+    on (`enable_compilation_cache`), else ``jitted`` itself."""
+    directory = jax.config.jax_compilation_cache_dir
+    if directory is None:
+        return jitted
+    return StoredProgram(jitted, Path(directory) / "exported", key)

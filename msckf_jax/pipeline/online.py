@@ -30,6 +30,7 @@ from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
 from msckf_jax.frontend.prediction import camera_rotation, gyro_rotation_b
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
+from msckf_jax.pipeline.compilation import stored
 from msckf_jax.pipeline.planning import (
     frame_chunks,
     frames_by_index,
@@ -121,9 +122,12 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     grows with it), after a longer one the filter restarts from its last estimate (the frames
     inside the gap are skipped).
     """
-    noise = config.noise if noise is None else noise
+    noise = jax.device_put(config.noise if noise is None else noise)  # once, not per call
     fcfg = config.filter
     filt = make_filter(config)
+    key = repr((config.camera, config.imu, config.calibration, fcfg))  # what filt closes over
+    step, on_frame, output = (stored(f, key) for f in (filt.propagate, filt.on_frame,
+                                                        frame_output))
     state, plans = filt.init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
     out_t, out_p, out_q, out_v, out_s, out_l, reports, calib = [], [], [], [], [], [], [], []
@@ -134,8 +138,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     warn = warn or warn_stderr
 
     def propagate(state, t0, t1):
-        for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame):
-            state = filt.propagate(state, chunk, noise)
+        for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame, trim=True):
+            state = step(state, chunk, noise)
         return state
 
     ahead = None  # (k, features) of the frame observed during the previous update
@@ -167,11 +171,11 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         plan, stats = plans.plan(*features, imu_window(imu, t_frame, fcfg.zupt_window_s))
         too_short += stats.too_short
         over_capacity += stats.over_capacity
-        state, report = filt.on_frame(state, plan, noise)
+        state, report = on_frame(state, plan, noise)
         ahead = None
         if k + 1 < len(frame_t) and frame_t[k + 1] <= imu.t[-1]:
             ahead = (k + 1, observe(k + 1, good_nav))  # while the device updates frame k
-        (nav, P_core, points, calib_now), report = jax.device_get((frame_output(state), report))
+        (nav, P_core, points, calib_now), report = jax.device_get((output(state), report))
         fused = report.used > 0 or report.slam_used > 0
         gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
         P_imu = P_core[:IMU_DIM, :IMU_DIM]
@@ -182,7 +186,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
                  "reset")
             state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
-            nav, P_core, _, calib_now = jax.device_get(frame_output(state))
+            nav, P_core, _, calib_now = jax.device_get(output(state))
             P_imu = P_core[:IMU_DIM, :IMU_DIM]
         good_nav = nav
         out_t.append(t_frame)

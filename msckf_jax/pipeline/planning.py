@@ -225,12 +225,15 @@ def frames_by_index(tracks: TrackSequence):
             for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int) -> list[ImuChunk]:
+def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int,
+               trim: bool = False) -> list[ImuChunk]:
     """Host side: the intervals from ``t0`` to ``t1`` (s) cut at the IMU sample times.
 
     Each interval carries the mean of the linearly interpolated measurements at its ends
     (trapezoid). Samples may have any spacing; ``t_imu`` must be increasing and cover
-    ``[t0, t1]``. Returns chunks of at most ``capacity`` intervals, padded with ``dt = 0``.
+    ``[t0, t1]``. Returns chunks of at most ``capacity`` intervals, padded with ``dt = 0`` to
+    ``capacity``; ``trim``: to the next power of two (at least 8, at most ``capacity``), so a
+    frame propagates about the steps it has, with a few chunk widths.
     """
     t_imu = np.asarray(t_imu, dtype=np.float64)
     if t1 < t0:
@@ -247,10 +250,11 @@ def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int) -> l
     dt, mean = dt[keep], mean[keep]
     chunks = []
     for start in range(0, max(len(dt), 1), capacity):
-        d = np.zeros(capacity)
-        m = np.zeros((capacity, 6))
         part = slice(start, start + capacity)
         n = len(dt[part])
+        width = min(capacity, max(8, 1 << max(n - 1, 0).bit_length())) if trim else capacity
+        d = np.zeros(width)
+        m = np.zeros((width, 6))
         d[:n], m[:n] = dt[part], mean[part]
         chunks.append(ImuChunk(d, m[:, :3], m[:, 3:]))  # host arrays: moved at the call
     return chunks
@@ -268,6 +272,7 @@ def imu_around(imu: ImuSamples, t0: float, t1: float) -> ImuSamples:
     return ImuSamples(imu.t[span], imu.gyro_b[span], imu.accel_b[span])
 
 
-def frame_chunks(imu: ImuSamples, t0: float, t1: float, capacity: int) -> list[ImuChunk]:
+def frame_chunks(imu: ImuSamples, t0: float, t1: float, capacity: int,
+                 trim: bool = False) -> list[ImuChunk]:
     """`imu_chunks` of the samples around ``[t0, t1]`` (s): the IMU from one frame to the next."""
-    return imu_chunks(*imu_around(imu, t0, t1), t0, t1, capacity)
+    return imu_chunks(*imu_around(imu, t0, t1), t0, t1, capacity, trim)

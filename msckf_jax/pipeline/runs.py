@@ -8,6 +8,7 @@ the per-frame result and the ground truth, for plots). Bad input raises `InputEr
 """
 
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -26,6 +27,7 @@ from msckf_jax.datasets.sequence import ImuSamples, Sequence, check_imu
 from msckf_jax.datasets.tracks import load_tracks
 from msckf_jax.datasets.tum import TumWriter
 from msckf_jax.errors import InputError
+from msckf_jax.frontend.tracker import opencv_threads
 from msckf_jax.pipeline.evaluation import ate_rmse, rpe_rmse
 from msckf_jax.pipeline.initialization import start_state
 from msckf_jax.pipeline.online import (
@@ -223,8 +225,9 @@ def run_dataset(dataset, config_path=None, gt_path=None, init=None, out_dir="out
                     "propagates across them")
     frontend = OnlineFrontend(sequence, config, imu)
     start = time.perf_counter()
-    run = execute(config, sequence.source, imu, frame_t, frontend, gt,
-                  gt_path or sequence.source, init, out_dir, show_progress)
+    with opencv_threads(1):  # the filter's programs run on the other core meanwhile
+        run = execute(config, sequence.source, imu, frame_t, frontend, gt,
+                      gt_path or sequence.source, init, out_dir, show_progress)
     total = time.perf_counter() - start
     run.metrics["seconds"] = {
         "reading": round(frontend.seconds["read"], 3),
@@ -232,4 +235,17 @@ def run_dataset(dataset, config_path=None, gt_path=None, init=None, out_dir="out
         "backend": round(total - frontend.seconds["read"] - frontend.seconds["frontend"], 3),
     }
     run.metrics["featureless_frames"] = frontend.featureless_frames
+    run.metrics["peak_memory_mb"] = round(peak_memory_mb(), 1)
     return write_metrics(run, out_dir)
+
+
+def peak_memory_mb() -> float:
+    """This process's peak resident memory (MiB): Linux's VmHWM (of this program alone, where
+    ``ru_maxrss`` also counts a parent's memory at the fork), else ``ru_maxrss``."""
+    status = Path("/proc/self/status")
+    if status.is_file():
+        for line in status.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024  # bytes there, else KiB

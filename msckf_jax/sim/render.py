@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 
 from msckf_jax.config import CameraConfig
-from msckf_jax.core.camera import camera_from_config, undistort_points
+from msckf_jax.core.camera import camera_from_config
+from msckf_jax.frontend.lens import undistort_points
 from msckf_jax.sim.features import camera_poses
 from msckf_jax.sim.imu import ImuData
 from msckf_jax.sim.sequence import truth_at

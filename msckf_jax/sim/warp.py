@@ -3,7 +3,8 @@
 import cv2
 import numpy as np
 
-from msckf_jax.core.camera import Camera, project_points_normalized, undistort_points
+from msckf_jax.core.camera import Camera
+from msckf_jax.frontend.lens import project_points_normalized, undistort_points
 
 
 def rotated_view(cam: Camera, image: np.ndarray, R_cp: np.ndarray, window_px: int):

@@ -53,6 +53,7 @@ def test_run_asl_and_bag_agree(asl, tmp_path, config, capsys):
     assert np.linalg.norm(a[:, 1:4] - a[0, 1:4], axis=1).max() < 0.02
     metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
     assert set(metrics["seconds"]) == {"reading", "frontend", "backend"}
+    assert 100 < metrics["peak_memory_mb"] < 24 * 1024  # MiB: jax alone holds over 100
     assert metrics["init_method"] == "static"  # --init auto on a still start
     # not estimated, the calibration written is the configured one, with std 0
     calib = yaml.safe_load((tmp_path / "a" / "calibration.yaml").read_text())
@@ -193,18 +194,24 @@ def test_divergence_detection(config):
 
 def test_second_run_compiles_nothing(asl, tmp_path):
     """With the persistent compilation cache (the default), a second ``msckf-jax run`` of the
-    same input, in a new process, adds no compiled program to the cache and gives the same
-    trajectory."""
+    same input, in a new process, adds no compiled program to the cache, traces none of the
+    filter's functions (their stored programs are used) and gives the same trajectory."""
     cache = tmp_path / "cache"
-    env = {**os.environ, "MSCKF_JAX_CACHE_DIR": str(cache)}
+    env = {**os.environ, "MSCKF_JAX_CACHE_DIR": str(cache), "JAX_LOG_COMPILES": "1"}
 
     def run(out):
-        subprocess.run([sys.executable, "-m", "msckf_jax", "run", str(asl), "--out", str(out)],
-                       check=True, env=env, capture_output=True)
-        return sorted(p.name for p in cache.rglob("*") if p.is_file())
+        done = subprocess.run([sys.executable, "-m", "msckf_jax", "run", str(asl), "--out",
+                               str(out)], check=True, env=env, capture_output=True, text=True)
+        return sorted(p.name for p in cache.rglob("*") if p.is_file()), done.stderr
 
-    first = run(tmp_path / "a")
+    first, log = run(tmp_path / "a")
     assert len(first) >= 3  # propagate, on_frame, the start's helpers
-    assert run(tmp_path / "b") == first
+    stored = {name.split("-")[0] for name in first if name.endswith(".bin")}
+    assert {"propagate", "on_frame", "frame_output"} <= stored
+    assert "Finished tracing on_frame" in log
+    second, log = run(tmp_path / "b")
+    assert second == first
+    for name in stored:
+        assert f"Finished tracing {name} " not in log
     assert (tmp_path / "a" / "trajectory.txt").read_text() == (
         tmp_path / "b" / "trajectory.txt").read_text()

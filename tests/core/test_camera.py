@@ -6,34 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from msckf_jax.config import CameraConfig, default_config_path, load_config
 from msckf_jax.core import camera as C
-
-EUROC = load_config(default_config_path()).camera
-# A fisheye lens: TUM-VI cam0's equidistant coefficients at a focal length that puts the
-# image corners at 73 degrees off axis (inside the pinhole half-space).
-FISHEYE = CameraConfig(
-    model="pinhole",
-    distortion_model="equidistant",
-    intrinsics=(350.0, 350.0, 376.0, 240.0),
-    distortion_coeffs=(0.0034823894022493434, 0.0007150348452162257, -0.0020532361418706202,
-                       0.00020293673591811182),
-    resolution=(752, 480),
-    T_body_cam=tuple(tuple(row) for row in np.eye(4)),
-)
-CAMERAS = {"radtan": C.camera_from_config(EUROC), "equidistant": C.camera_from_config(FISHEYE)}
-
-
-def _all_pixels(cam):
-    w, h = cam.resolution
-    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    return np.stack([u.ravel(), v.ravel()], axis=-1)
+from tests.helpers import CAMERAS, all_pixels
 
 
 @pytest.mark.parametrize("model", CAMERAS)
 def test_round_trip_over_every_pixel_under_1e6_px(model):
     cam = CAMERAS[model]
-    uv = _all_pixels(cam)
+    uv = all_pixels(cam)
     round_trip = jax.jit(lambda c, p: C.project_normalized(c, C.undistort(c, p)))
     err = np.abs(np.asarray(round_trip(cam, jnp.asarray(uv))) - uv).max()
     print(f"{model}: max round-trip error {err:.2e} px over {len(uv)} pixels")
@@ -53,14 +33,6 @@ def test_matches_opencv_projection(model):
         uv_cv = cv2.fisheye.projectPoints(p_c.reshape(-1, 1, 3), zero, zero, K, dist)[0]
     uv = np.asarray(C.project(cam, jnp.asarray(p_c)))
     assert np.abs(uv - uv_cv.reshape(-1, 2)).max() < 1e-8
-
-
-def test_host_wrappers_equal_the_jax_functions():
-    cam = CAMERAS["radtan"]
-    uv = _all_pixels(cam)[::997]
-    xy_n = C.undistort_points(cam, uv)
-    np.testing.assert_array_equal(xy_n, np.asarray(C.undistort(cam, jnp.asarray(uv))))
-    np.testing.assert_allclose(C.project_points_normalized(cam, xy_n), uv, atol=1e-6)
 
 
 def _points(cam):

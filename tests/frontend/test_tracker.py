@@ -21,6 +21,7 @@ from msckf_jax.frontend.tracker import (
     TrackerConfig,
     initial_state,
     klt_forward_backward,
+    opencv_threads,
     track_frame,
 )
 from msckf_jax.sim.warp import in_view, rotated_view
@@ -195,3 +196,18 @@ def test_blank_frames_lose_tracks_and_ids_stay_unique(frames):
         seen.append(tracks.ids)
     assert [len(ids) for ids in seen] == [config.max_features, 0, config.max_features]
     assert seen[2].min() == config.max_features  # new ids, never reused
+
+
+def test_tracks_are_the_same_on_one_opencv_thread(frames, first):
+    """`run` tracks with OpenCV on one thread (the filter holds the other core): the tracks are
+    the ones the default thread count gives, and the setting is restored after."""
+    threads = cv2.getNumThreads()
+    R_cp = cv2.Rodrigues(np.array([0.0, 0.02, 0.0]))[0]
+    default = track_frame(CONFIG, CAM, first[0], frames[1], R_cp)[1]
+    with opencv_threads(1):
+        assert cv2.getNumThreads() == 1
+        single = track_frame(CONFIG, CAM, first[0], frames[1], R_cp)[1]
+    assert cv2.getNumThreads() == threads
+    assert len(default.ids) >= 150
+    np.testing.assert_array_equal(single.ids, default.ids)
+    np.testing.assert_array_equal(single.uv, default.uv)

@@ -1,8 +1,11 @@
 """Host-side planning: IMU chunking between frames, promotion of long tracks to landmarks."""
 
+import jax
 import numpy as np
 import pytest
 
+from msckf_jax.core.filter import make_filter
+from msckf_jax.core.state import nav_state
 from msckf_jax.pipeline.planning import ImuWindow, StillTest, TrackPlanner, imu_chunks
 
 
@@ -19,6 +22,30 @@ def test_imu_chunks_any_spacing():
     assert np.allclose(g, np.outer(mids, [1.0, 2.0, 3.0]))
     with pytest.raises(ValueError, match="do not cover"):
         imu_chunks(t, gyro, gyro, 0.0, 0.05, capacity=3)
+
+
+def test_trimmed_imu_chunks_propagate_as_the_full_width_ones(config):
+    """Online, a frame's chunk is padded to a power of two (at least 8), not to the capacity:
+    the same intervals, and propagating them gives the full-width chunk's state."""
+    rng = np.random.default_rng(4)
+    t = np.cumsum(rng.uniform(0.004, 0.006, 60))
+    gyro, accel = rng.normal(size=(60, 3)), rng.normal(size=(60, 3)) + [0.0, 0.0, 9.81]
+    filt = make_filter(config)
+    state0 = filt.init(nav_state(t[0], [1.0, 0, 0, 0], [0.5, 0, 0], [0, 0, 0]), config.noise)
+    for t1, widths in ((t[0] + 0.05, [16]), (t[0] + 0.02, [8]), (t[-1], [32, 32])):
+        full = imu_chunks(t, gyro, accel, t[0], t1, capacity=32)
+        trimmed = imu_chunks(t, gyro, accel, t[0], t1, capacity=32, trim=True)
+        assert [len(c.dt) for c in trimmed] == widths
+        assert sum(np.count_nonzero(c.dt) for c in trimmed) == sum(
+            np.count_nonzero(c.dt) for c in full)
+        states = []
+        for chunks in (full, trimmed):
+            state = state0
+            for chunk in chunks:
+                state = filt.propagate(state, chunk, config.noise)
+            states.append(state)
+        for a, b in zip(*(jax.tree.leaves(s) for s in states)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=1e-18)
 
 
 def _planner(max_landmarks):

@@ -1,8 +1,12 @@
-"""Run bookkeeping: progress reporting that does not flood a log."""
+"""Run bookkeeping: progress reporting that does not flood a log, the peak memory."""
 
 import io
+from pathlib import Path
 
-from msckf_jax.pipeline.runs import LogProgress, progress_bar
+import numpy as np
+import pytest
+
+from msckf_jax.pipeline.runs import LogProgress, peak_memory_mb, progress_bar
 
 
 def test_progress_on_a_log_is_one_line_every_few_seconds():
@@ -26,3 +30,20 @@ def test_progress_on_a_log_is_one_line_every_few_seconds():
     with progress_bar(10, False, quiet) as bar:
         bar.update()
     assert quiet.getvalue() == ""
+
+
+def _resident_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmRSS")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="Linux /proc")
+def test_peak_memory_covers_what_this_process_held():
+    before = _resident_mb()
+    block = np.ones(300 * 2**20 // 8)  # 300 MiB, every page written
+    held = _resident_mb()
+    assert held > before + 290
+    del block
+    assert peak_memory_mb() >= held - 1

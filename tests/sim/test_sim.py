@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 
 from msckf_jax.core import ins
-from msckf_jax.core.camera import camera_from_config, project_points_normalized
+from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.geometry import quat_to_rot, rot_to_quat, so3_log
 from msckf_jax.core.state import nav_state
 from msckf_jax.datasets import shipped
 from msckf_jax.datasets.euroc import image_index, read_image, read_imu
 from msckf_jax.datasets.groundtruth import load_groundtruth
 from msckf_jax.datasets.tracks import load_tracks
+from msckf_jax.frontend.lens import project_points_normalized
 from msckf_jax.pipeline.planning import imu_chunks
 from msckf_jax.sim import features, imu, render, sequence, trajectory, writers
 

@@ -1,0 +1,77 @@
+"""Stored programs: a jitted function's traced program kept on disk and used again without
+tracing, by a new process or a new `StoredProgram`."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from msckf_jax.pipeline.compilation import StoredProgram, stored
+
+
+class Pair(NamedTuple):
+    a: jax.Array
+    b: jax.Array
+
+
+class Out(NamedTuple):
+    total: jax.Array
+    scaled: Pair
+
+
+def _counting_function(traces: list):
+    """A fresh jitted function (its own trace cache) that counts its Python executions."""
+    def fn(pair: Pair, scale):
+        traces.append(1)
+        return Out(jnp.sum(pair.a) + jnp.sum(pair.b), Pair(pair.a * scale, pair.b - scale))
+    return jax.jit(fn)
+
+
+def test_a_stored_program_is_used_again_without_tracing(tmp_path):
+    traces = []
+    pair = Pair(jnp.arange(3.0), jnp.ones((2, 2)))
+    expected = _counting_function([])(pair, 2.0)
+    first = StoredProgram(_counting_function(traces), tmp_path, "settings")(pair, 2.0)
+    assert len(traces) == 1
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".bin", ".json"]
+    again = StoredProgram(_counting_function(traces), tmp_path, "settings")
+    for result in (first, again(pair, 2.0)):
+        assert isinstance(result, Out) and isinstance(result.scaled, Pair)
+        for x, y in zip(jax.tree.leaves(result), jax.tree.leaves(expected)):
+            np.testing.assert_array_equal(x, y)
+    assert len(traces) == 1  # read from disk, not traced
+    again(pair, 3.0)
+    assert len(traces) == 1  # one program per signature, not per value
+
+
+def test_other_settings_or_shapes_are_traced_and_kept_apart(tmp_path):
+    traces = []
+    pair = Pair(jnp.arange(3.0), jnp.ones((2, 2)))
+    StoredProgram(_counting_function(traces), tmp_path, "settings")(pair, 2.0)
+    StoredProgram(_counting_function(traces), tmp_path, "other settings")(pair, 2.0)
+    assert len(traces) == 2
+    wider = Pair(jnp.arange(4.0), jnp.ones((2, 2)))
+    out = StoredProgram(_counting_function(traces), tmp_path, "settings")(wider, 2.0)
+    assert len(traces) == 3
+    assert float(out.total) == 10.0
+    assert len(list(tmp_path.glob("*.bin"))) == 3
+
+
+def test_without_the_compilation_cache_the_function_is_not_stored():
+    assert jax.config.jax_compilation_cache_dir is None
+    jitted = _counting_function([])
+    assert stored(jitted, "settings") is jitted
+
+
+def test_an_unreadable_stored_program_is_traced_again(tmp_path):
+    traces = []
+    pair = Pair(jnp.arange(3.0), jnp.ones((2, 2)))
+    StoredProgram(_counting_function(traces), tmp_path, "settings")(pair, 2.0)
+    (stored_file,) = tmp_path.glob("*.bin")
+    stored_file.write_bytes(b"half a file")
+    out = StoredProgram(_counting_function(traces), tmp_path, "settings")(pair, 2.0)
+    assert len(traces) == 2 and float(out.total) == 7.0
+    assert not list(tmp_path.glob("*.part"))
+    StoredProgram(_counting_function(traces), tmp_path, "settings")(pair, 2.0)
+    assert len(traces) == 2  # the rewritten file is whole
