@@ -14,13 +14,19 @@ _RADTAN_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-8)
 _FISHEYE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-14)
 
 
+def _opencv(cam: Camera):
+    """OpenCV's form of ``cam``: the 3x3 matrix K, the coefficients, and whether it is radtan."""
+    return camera_matrix(cam), np.asarray(cam.distortion, dtype=np.float64), (
+        cam.distortion_model == "radtan")
+
+
 def undistort_points(cam: Camera, uv: np.ndarray) -> np.ndarray:
     """Undistorted normalized coordinates (N, 2) of pixels ``uv`` (N, 2)."""
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2)
     if len(uv) == 0:
         return np.zeros((0, 2))
-    K, dist = camera_matrix(cam), np.asarray(cam.distortion, dtype=np.float64)
-    if cam.distortion_model == "radtan":
+    K, dist, radtan = _opencv(cam)
+    if radtan:
         xy = cv2.undistortPoints(uv, K, dist, criteria=_RADTAN_CRITERIA)
     else:
         xy = cv2.fisheye.undistortPoints(uv, K, dist, criteria=_FISHEYE_CRITERIA)
@@ -33,8 +39,8 @@ def project_points_normalized(cam: Camera, xy_n: np.ndarray) -> np.ndarray:
     if len(xy_n) == 0:
         return np.zeros((0, 2))
     rays = np.column_stack([xy_n, np.ones(len(xy_n))]).reshape(-1, 1, 3)
-    K, dist, zero = camera_matrix(cam), np.asarray(cam.distortion, dtype=np.float64), np.zeros(3)
-    if cam.distortion_model == "radtan":
+    (K, dist, radtan), zero = _opencv(cam), np.zeros(3)
+    if radtan:
         uv = cv2.projectPoints(rays, zero, zero, K, dist)[0]
     else:
         uv = cv2.fisheye.projectPoints(rays, zero, zero, K, dist)[0]

@@ -79,10 +79,10 @@ class StoredProgram:
         self.jitted, self.directory, self.key = jitted, Path(directory), key
         self.programs = {}
 
-    def _load_or_export(self, args):
+    def _load_or_export(self, args, signature):
         name = getattr(self.jitted, "__name__", "program")
         digest = hashlib.sha256(f"{self.key} {jax.default_backend()} {_source_digest()} "
-                                f"{_signature(args)}".encode())
+                                f"{signature}".encode())
         path = self.directory / f"{name}-{digest.hexdigest()[:32]}"
         classes = _named_tuples(jax.tree.structure(args))
         try:
@@ -106,7 +106,8 @@ class StoredProgram:
         signature = _signature(args)
         program = self.programs.get(signature)
         if program is None:
-            program = self.programs[signature] = jax.jit(self._load_or_export(args).call)
+            exported = self._load_or_export(args, signature)
+            program = self.programs[signature] = jax.jit(exported.call)
         return program(*args)
 
 
