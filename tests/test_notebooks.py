@@ -16,7 +16,9 @@ def test_notebook_executes(path, tmp_path):
     assert all(not cell.get("outputs") for cell in book.cells if cell.cell_type == "code"), (
         f"{path.name}: outputs must be stripped in git")
     start = time.perf_counter()
-    NotebookClient(book, timeout=600, kernel_name="python3",
+    # a cell's limit: notebook 03's first cell compiles two replay gradients (2-3 min each on a
+    # CI machine that runs a second test worker beside it) and takes 24 Adam steps
+    NotebookClient(book, timeout=1800, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
     print(f"\n[{path.name}] {time.perf_counter() - start:.1f} s")
     last = book.cells[-1]
