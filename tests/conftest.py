@@ -14,6 +14,23 @@ from msckf_jax.datasets import shipped
 from msckf_jax.datasets.groundtruth import load_groundtruth
 from msckf_jax.datasets.tracks import load_tracks
 
+
+def _cores_per_worker() -> None:
+    """Under pytest-xdist, each worker process, and what it starts (notebook kernels, commands),
+    on cores of its own: two processes whose XLA thread pools shared both cores of the CI
+    machine each ran a replay ~8x slower than alone (hand-offs between cores); pinned, each
+    ran it as fast as alone. Set before JAX starts its thread pools (sized to these cores)."""
+    worker, count = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get(
+        "PYTEST_XDIST_WORKER_COUNT")
+    if worker is None or count is None or not hasattr(os, "sched_setaffinity"):
+        return
+    cores = sorted(os.sched_getaffinity(0))
+    mine = cores[int(worker.removeprefix("gw")) % int(count)::int(count)]
+    if mine:
+        os.sched_setaffinity(0, mine)
+
+
+_cores_per_worker()
 os.environ["MSCKF_JAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="msckf_jax_test_cache_")
 
 
