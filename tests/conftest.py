@@ -18,15 +18,15 @@ from msckf_jax.datasets.tracks import load_tracks
 def _cores_per_worker() -> None:
     """Under pytest-xdist, each worker process, and what it starts (notebook kernels, commands),
     on cores of its own: two processes whose XLA thread pools shared both cores of the CI
-    machine each ran a replay ~8x slower than alone (hand-offs between cores); pinned, each
-    ran it as fast as alone. Set before JAX starts its thread pools (sized to these cores)."""
-    worker, count = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get(
-        "PYTEST_XDIST_WORKER_COUNT")
-    if worker is None or count is None or not hasattr(os, "sched_setaffinity"):
+    machine each ran a replay ~8x slower than alone; pinned, each ran it as fast as alone.
+    Called at import, before JAX's first computation makes its thread pools (sized to the
+    cores they may use)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1", ...
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+    if worker is None or count == 0 or not hasattr(os, "sched_setaffinity"):
         return
-    cores = sorted(os.sched_getaffinity(0))
-    mine = cores[int(worker.removeprefix("gw")) % int(count)::int(count)]
-    if mine:
+    mine = sorted(os.sched_getaffinity(0))[int(worker.removeprefix("gw"))::count]
+    if mine:  # empty with more workers than cores: left free
         os.sched_setaffinity(0, mine)
 
 

@@ -16,8 +16,8 @@ def test_notebook_executes(path, tmp_path):
     assert all(not cell.get("outputs") for cell in book.cells if cell.cell_type == "code"), (
         f"{path.name}: outputs must be stripped in git")
     start = time.perf_counter()
-    # a cell's limit: notebook 03's first cell compiles two replay gradients (2-3 min each on a
-    # CI machine that runs a second test worker beside it) and takes 24 Adam steps
+    # a cell's limit, with room for a slow machine: notebook 03's first cell compiles two replay
+    # gradients and takes 24 Adam steps (the whole notebook: 429 s in CI)
     NotebookClient(book, timeout=1800, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
     print(f"\n[{path.name}] {time.perf_counter() - start:.1f} s")
