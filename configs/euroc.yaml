@@ -25,6 +25,7 @@ static_init:
   max_accel_std: 0.2       # m/s^2, std of 0.1 s means
 dynamic_init:              # --init auto when the IMU is not still at the start
   window_s: 1.5            # s of frames and IMU solved for gravity and velocity
+  refine_window_s: 3.0     # s, an accepted solution is then refined over this long a window
   min_features: 15         # features over 3 frames or more in the window
   min_accel_std: 0.3       # m/s^2, spread of 0.1 s specific-force means needed (excitation)
   max_gravity_error: 0.1   # relative error of the unconstrained gravity accepted

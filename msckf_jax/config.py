@@ -109,7 +109,8 @@ class StaticInitConfig:
 class DynamicInitConfig:
     """Initialization in motion (`msckf_jax.pipeline.dynamic_init`)."""
 
-    window_s: float  # s of frames and IMU the linear solution uses
+    window_s: float  # s of frames and IMU the linear solution uses (and is accepted on)
+    refine_window_s: float  # s, an accepted solution is then refined over this long a window
     min_features: int  # features tracked over 3 frames or more in the window
     min_accel_std: float  # m/s^2, smallest spread of the specific force (excitation)
     max_gravity_error: float  # largest relative error of the unconstrained gravity solved

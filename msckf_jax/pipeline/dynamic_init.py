@@ -1,5 +1,5 @@
 """Dynamic initialization: the starting state of a recording that begins in motion, from the
-first second or two of IMU and feature tracks (closed-form linear visual-inertial solution).
+first seconds of IMU and feature tracks (closed-form linear visual-inertial solution).
 
 With the body frame at the window's first frame (b0) as reference and the biases taken as
 zero, the gyro gives each frame's rotation ``R_k`` (b_k -> b0) and the accelerometer the
@@ -14,7 +14,9 @@ linear system of OpenVINS's dynamic initializer (after Dong-Si and Mourikis, and
 closed form). Alone it is biased by pixel noise (the noise multiplies the unknowns: 1 px gave
 1 m/s of velocity error on a simulated flight), so it only starts a Gauss-Newton refinement of
 the reprojection errors over the points, ``v0``, ``g`` and both biases (priors from the
-config's initial sigmas), whose information also gives the start's uncertainty.
+config's initial sigmas), whose information also gives the start's uncertainty. A solution is
+accepted or refused on the first ``dynamic_init.window_s``, then refined over
+``dynamic_init.refine_window_s`` (`_extended`).
 
 Roll and pitch come from ``g``; yaw and position are set to 0; the velocity is ``R_nb0 v0``.
 The window is refused, with the reason, when the motion cannot initialize: too few tracked
@@ -245,21 +247,78 @@ def dynamic_initialize(frames, t_frames, imu: ImuSamples, config: Config) -> Dyn
     """Initial state at ``t_frames[0]`` (s, IMU clock) from the frames of the window:
     ``frames[k] = (ids, xy)`` (undistorted normalized coordinates) at ``t_frames[k]``.
 
-    Raises `NotInitializedError`, saying why, when the window cannot initialize."""
-    dcfg = config.dynamic_init
+    Solved, and accepted or refused, on the first ``dynamic_init.window_s``; frames past that
+    (`dynamic_start` passes ``dynamic_init.refine_window_s``) then refine the accepted
+    solution (`_extended`). Raises `NotInitializedError`, saying why, when the window cannot
+    initialize."""
     t_frames = np.asarray(t_frames, dtype=np.float64)
-    span = f"[{t_frames[0]:.3f}, {t_frames[-1]:.3f}] s"
-    if t_frames[0] < imu.t[0] or t_frames[-1] > imu.t[-1]:
-        raise NotInitializedError(f"dynamic initialization: the IMU does not cover {span}")
-    accel_std = excitation(imu, t_frames[0], t_frames[-1])
+    n = int(np.searchsorted(t_frames, t_frames[0] + config.dynamic_init.window_s + 1e-9))
+    found = _accepted(frames[:n], t_frames[:n], imu, config)
+    return found.init if n >= len(frames) else _extended(found, frames, t_frames, imu, config)
+
+
+class _Solution(NamedTuple):
+    init: DynamicInit
+    y: np.ndarray  # (12,) [v0, g, bg, ba] in b0
+    cov: np.ndarray  # (11, 11) of y on the tangent plane of |g| (`_refine`)
+
+
+def _tracks(frames) -> dict:
+    """Feature id -> list of (frame index, xy), for the features seen in 3 frames or more."""
     tracks: dict = {}
     for k, (ids, xy) in enumerate(frames):
         for i, p in zip(np.asarray(ids), np.asarray(xy).reshape(-1, 2)):
             tracks.setdefault(int(i), []).append((k, p))
+    return {i: obs for i, obs in tracks.items() if len(obs) >= 3}
+
+
+def _solution(y, p_f, rms, info, t0: float, accel_std: float, gravity_error: float,
+              config: Config) -> _Solution:
+    """The start that ``y`` (`_refine`'s result, with its information ``info``) stands for.
+    Roll and pitch from ``g``, yaw and position 0."""
+    cov = np.linalg.pinv(info, hermitian=True)
+    gravity = config.imu.gravity
+    sigma = {"init_sigma_velocity": np.sqrt(np.max(np.diag(cov)[0:3])),
+             "init_sigma_attitude": np.sqrt(np.max(np.diag(cov)[3:5])) / gravity,
+             "init_sigma_gyro_drift": np.sqrt(np.max(np.diag(cov)[5:8])),
+             "init_sigma_accel_bias": np.sqrt(np.max(np.diag(cov)[8:11]))}
+    v0_b0, g_b0, bg_b, ba_b = y[:3], y[3:6], y[6:9], y[9:12]
+    R_nb0 = np.asarray(level_rotation(-g_b0))
+    nav = nav_state(t0, np.asarray(rot_to_quat(R_nb0)), R_nb0 @ v0_b0, np.zeros(3), bg_b, ba_b)
+    focal = 0.5 * sum(config.camera.intrinsics[:2])
+    init = DynamicInit(nav, len(p_f), accel_std, gravity_error, rms * focal,
+                       {k: float(v) for k, v in sigma.items()})
+    return _Solution(init, y, cov)
+
+
+def _refined(tracks, p_f, y, t_frames, imu, config: Config):
+    """`_refine` over the window ``t_frames`` with the config's noise and iterations."""
+    R_k, dp_k = preintegrate(imu, t_frames)
+    pre = Preintegrated(t_frames - t_frames[0], R_k, dp_k, *bias_jacobians(imu, t_frames))
+    noise = config.noise
+    focal = 0.5 * sum(config.camera.intrinsics[:2])
+    return _refine(tracks, p_f, y, pre, config.camera.R_bc, config.camera.p_bc,
+                   config.imu.gravity, noise.pixel_noise / focal,
+                   (noise.init_sigma_gyro_drift, noise.init_sigma_accel_bias),
+                   config.dynamic_init.refine_iterations)
+
+
+def _behind(tracks: dict, p_f: dict, config: Config) -> bool:
+    """Whether a solution lost too many of its points behind the cameras (over 20 %)."""
+    return len(p_f) < max(config.dynamic_init.min_features, 0.8 * len(tracks))
+
+
+def _accepted(frames, t_frames, imu: ImuSamples, config: Config) -> _Solution:
+    """The linear solution of the window and its refinement, or `NotInitializedError`."""
+    dcfg = config.dynamic_init
+    span = f"[{t_frames[0]:.3f}, {t_frames[-1]:.3f}] s"
+    if t_frames[0] < imu.t[0] or t_frames[-1] > imu.t[-1]:
+        raise NotInitializedError(f"dynamic initialization: the IMU does not cover {span}")
+    accel_std = excitation(imu, t_frames[0], t_frames[-1])
+    tracks = _tracks(frames)
     R_k, dp_k = preintegrate(imu, t_frames)
     t_rel = t_frames - t_frames[0]
     gravity = config.imu.gravity
-    tracks = {i: obs for i, obs in tracks.items() if len(obs) >= 3}
     if len(tracks) < dcfg.min_features:
         raise NotInitializedError(
             f"dynamic initialization: {len(tracks)} features tracked over 3 frames or more in "
@@ -283,23 +342,14 @@ def dynamic_initialize(frames, t_frames, imu: ImuSamples, config: Config) -> Dyn
     g_b0 = gravity_on_sphere(0.5 * (A + A.T), a, gravity)
     y = np.concatenate([M_vv_inv @ (m[:3] - M[:3, 3:] @ g_b0), g_b0])
     p_f = {i: A_pinv @ (c - B @ y) for i, (A_pinv, B, c) in points.items()}
-    focal = 0.5 * sum(config.camera.intrinsics[:2])
-    pre = Preintegrated(t_rel, R_k, dp_k, *bias_jacobians(imu, t_frames))
-    noise = config.noise
-    y, p_f, rms, info = _refine(tracks, p_f, np.concatenate([y, np.zeros(6)]), pre, R_bc, p_bc,
-                          gravity, noise.pixel_noise / focal,
-                          (noise.init_sigma_gyro_drift, noise.init_sigma_accel_bias),
-                          dcfg.refine_iterations)
-    if len(p_f) < max(dcfg.min_features, 0.8 * len(tracks)):
+    y, p_f, rms, info = _refined(tracks, p_f, np.concatenate([y, np.zeros(6)]), t_frames, imu,
+                                 config)
+    if _behind(tracks, p_f, config):
         raise NotInitializedError(
             f"dynamic initialization: the solution in {span} puts {len(tracks) - len(p_f)} of "
             f"{len(tracks)} features behind the cameras (at most 20 % may be)")
-    cov = np.linalg.pinv(info, hermitian=True)
-    sigma = {"init_sigma_velocity": np.sqrt(np.max(np.diag(cov)[0:3])),
-             "init_sigma_attitude": np.sqrt(np.max(np.diag(cov)[3:5])) / gravity,
-             "init_sigma_gyro_drift": np.sqrt(np.max(np.diag(cov)[5:8])),
-             "init_sigma_accel_bias": np.sqrt(np.max(np.diag(cov)[8:11]))}
-    sigma = {k: float(v) for k, v in sigma.items()}
+    found = _solution(y, p_f, rms, info, t_frames[0], accel_std, gravity_error, config)
+    sigma = found.init.sigma
     if (sigma["init_sigma_velocity"] > dcfg.max_velocity_sigma
             or np.degrees(sigma["init_sigma_attitude"]) > dcfg.max_tilt_sigma_deg):
         raise NotInitializedError(
@@ -308,9 +358,35 @@ def dynamic_initialize(frames, t_frames, imu: ImuSamples, config: Config) -> Dyn
             f"max_velocity_sigma = {dcfg.max_velocity_sigma}), tilt std "
             f"{np.degrees(sigma['init_sigma_attitude']):.2f} deg (dynamic_init."
             f"max_tilt_sigma_deg = {dcfg.max_tilt_sigma_deg})")
-    v0_b0, g_b0, bg_b, ba_b = y[:3], y[3:6], y[6:9], y[9:12]
-    R_nb0 = np.asarray(level_rotation(-g_b0))
-    nav = nav_state(t_frames[0], np.asarray(rot_to_quat(R_nb0)), R_nb0 @ v0_b0, np.zeros(3),
-                    bg_b, ba_b)
-    return DynamicInit(nav, len(p_f), accel_std, gravity_error, rms * focal, sigma)
+    return found
 
+
+AGREE_CHI2_5 = 20.52  # chi-square 99.9 % quantile, 5 dof: velocity and tilt of two solutions
+
+
+def _extended(found: _Solution, frames, t_frames, imu: ImuSamples, config: Config):
+    """``found`` (accepted on the window's start) refined over all of ``frames``: more
+    parallax and a longer lever on gravity and the velocity (on simulated in-flight starts,
+    refined over 3 s, the ATE ratio to a ground-truth start fell from 1.3-5.9 to 0.8-1.4).
+    The longer window's points are triangulated at ``found``'s ``v0``, ``g`` and biases.
+    ``found`` itself is kept when the refinement loses over 20 % of its points or moves
+    velocity and tilt (5 dof, in ``found``'s covariance) past the 99.9 % chi-square bound: a
+    refinement led astray is not trusted over the solution whose acceptance was tested."""
+    if t_frames[-1] > imu.t[-1]:
+        return found.init
+    tracks = _tracks(frames)
+    R_k, dp_k = preintegrate(imu, t_frames, found.y[6:9], found.y[9:12])
+    t_rel = t_frames - t_frames[0]
+    R_bc, p_bc = config.camera.R_bc, config.camera.p_bc
+    p_f = {}
+    for i, obs in tracks.items():
+        A, B, c = _feature_equations(obs, t_rel, R_k, dp_k, R_bc, p_bc)
+        p_f[i] = np.linalg.pinv(A) @ (c - B @ found.y[:6])
+    y, p_f, rms, info = _refined(tracks, p_f, found.y, t_frames, imu, config)
+    tangent = np.linalg.svd(found.y[None, 3:6])[2][1:]  # `_refine`'s basis of the g plane
+    d = np.concatenate([y[:3] - found.y[:3], tangent @ (y[3:6] - found.y[3:6])])
+    if _behind(tracks, p_f, config) or d @ np.linalg.solve(found.cov[:5, :5], d) > AGREE_CHI2_5:
+        return found.init
+    short = found.init
+    return _solution(y, p_f, rms, info, t_frames[0], short.accel_std, short.gravity_error,
+                     config).init

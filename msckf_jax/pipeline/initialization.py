@@ -104,7 +104,8 @@ def start_state(init: str, imu: ImuSamples, t_first: float, gt: GroundTruth | No
 def dynamic_start(features, frame_t, t_first: float, imu: ImuSamples,
                   config: Config) -> DynamicInit:
     """`dynamic_initialize` over the first window of ``dynamic_init.window_s`` from the frame
-    at ``t_first`` that initializes, trying windows half a window apart up to
+    at ``t_first`` that initializes (the frames up to ``dynamic_init.refine_window_s`` with it,
+    to refine the solution), trying windows half a window apart up to
     ``dynamic_init.max_delay_s`` later; `NotInitializedError` with the last window's reason
     when none does."""
     dcfg = config.dynamic_init
@@ -116,6 +117,7 @@ def dynamic_start(features, frame_t, t_first: float, imu: ImuSamples,
         k1 = int(np.searchsorted(frame_t, frame_t[k0] + dcfg.window_s + 1e-9))
         if k1 - k0 < 3 or frame_t[k1 - 1] > imu.t[-1]:
             break
+        k1 = max(k1, int(np.searchsorted(frame_t, frame_t[k0] + dcfg.refine_window_s + 1e-9)))
         try:
             return dynamic_initialize([features(k) for k in range(k0, k1)], frame_t[k0:k1],
                                       imu, config)

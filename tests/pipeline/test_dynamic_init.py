@@ -16,9 +16,12 @@ from msckf_jax.sim import sequence, trajectory
 from msckf_jax.sim.writers import write_groundtruth_csv, write_tracks_csv
 
 
-def _window(sim, config):
+def _window(sim, config, seconds=None):
+    """The frames, their times and the IMU of the first ``seconds`` (default: the window on
+    which a solution is accepted, ``dynamic_init.window_s``)."""
     tracks = sequence.track_sequence(sim)
-    n = int(np.sum(tracks.frame_t <= tracks.frame_t[0] + config.dynamic_init.window_s + 1e-9))
+    seconds = config.dynamic_init.window_s if seconds is None else seconds
+    n = int(np.sum(tracks.frame_t <= tracks.frame_t[0] + seconds + 1e-9))
     return frames_by_index(tracks)[:n], tracks.frame_t[:n], tracks.imu()
 
 
@@ -63,15 +66,17 @@ def test_gravity_on_sphere_solves_the_constrained_problem():
         assert g @ A @ g - 2 * a @ g <= cost.min() + 1e-9
 
 
-def test_in_flight_start_through_the_command_line(config, tmp_path):
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_in_flight_start_through_the_command_line(config, tmp_path, seed):
     """A simulated recording that starts in flight (figure-eight at 2.2 m/s, prior-drawn
     biases), replayed as a user would: ``msckf-jax replay tracks.csv --init auto`` initializes
-    from the first 1.5 s (static initialization is refused: the IMU is not still) and ends
-    within 2x the ATE of the ground-truth start (measured 0.0389 m against 0.0306 m; over seeds
-    0-4 the ratio was 1.3, 1.9, 2.9, 2.1 and 2.8: the first seconds, before the filter has
-    corrected the start's velocity error of 0.04-0.22 m/s, hold the difference)."""
+    from its first 3 s (accepted on the first 1.5 s, refined over 3 s; static initialization is
+    refused: the IMU is not still) and ends within 2x the ATE of the ground-truth start.
+    Measured, the ratio over seeds 0-9: 1.27, 1.03, 1.09, 0.80, 1.03, 1.12, 1.39, 1.52, 1.05,
+    1.05; with the solution of the first 1.5 s alone it was 1.27, 1.88, 2.89, 2.13, 2.84, 1.86,
+    1.66, 1.61, 2.27, 5.90 (the start's velocity error of up to 0.22 m/s held the difference)."""
     traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
-    sim = sequence.simulate(traj, config, seed=0, prior_biases=True)
+    sim = sequence.simulate(traj, config, seed=seed, prior_biases=True)
     write_tracks_csv(tmp_path / "tracks.csv", sim, config.camera)
     write_groundtruth_csv(tmp_path / "gt.csv", sim.truth, sim.epoch_ns)
     metrics = {}
@@ -81,12 +86,35 @@ def test_in_flight_start_through_the_command_line(config, tmp_path):
                          "--init", init, "--out", str(out)]) == 0
         metrics[init] = json.loads((out / "metrics.json").read_text())
     auto, gt = metrics["auto"], metrics["gt"]
-    print(f"\n[in-flight start] ATE {auto['ate_rmse_m']:.4f} m with --init auto "
+    print(f"\n[in-flight start, seed {seed}] ATE {auto['ate_rmse_m']:.4f} m with --init auto "
           f"({auto['init_method']}, {auto['init_delay_s']} s after the first frame), "
           f"{gt['ate_rmse_m']:.4f} m from the ground truth")
-    assert auto["init_method"] == "dynamic" and auto["init_delay_s"] <= 3.0
+    assert auto["init_method"] == "dynamic" and auto["init_delay_s"] == 0.0
     assert auto["divergence_resets"] == 0
     assert auto["ate_rmse_m"] <= 2.0 * gt["ate_rmse_m"]
+
+
+def test_refinement_over_the_longer_window_is_checked(config):
+    """The solution accepted on the first 1.5 s is refined over 3 s: more certain, and its
+    velocity within 3 sigma of the truth (measured over seeds 0-5: 0.012-0.073 m/s off, std
+    0.032-0.038, where the 1.5 s solution's std is 0.12). A refinement that moves velocity and
+    tilt past the 99.9 % bound of the accepted solution's covariance is not trusted (the
+    accepted solution is kept): the case built to break it shifts every feature of the later
+    frames by 0.05 (normalized; ~23 px)."""
+    traj = trajectory.figure_eight(6.0, R_bc=config.camera.R_bc)
+    sim = sequence.simulate(traj, config, seed=0, prior_biases=True)
+    short = dynamic_initialize(*_window(sim, config), config)
+    frames, t, imu = _window(sim, config, config.dynamic_init.refine_window_s)
+    long = dynamic_initialize(frames, t, imu, config)
+    truth0 = nav_state_at(sim.truth, float(t[0]))
+    assert long.sigma["init_sigma_velocity"] < short.sigma["init_sigma_velocity"]
+    assert _start_errors(long.nav, truth0)[1] < 3 * long.sigma["init_sigma_velocity"]
+    n_short = len(_window(sim, config)[1])
+    shifted = [(ids, np.asarray(xy) + (0.05 if k >= n_short else 0.0))
+               for k, (ids, xy) in enumerate(frames)]
+    kept = dynamic_initialize(shifted, t, imu, config)
+    for a, b in zip(kept.nav, short.nav):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_motion_that_cannot_initialize_is_refused(config):
