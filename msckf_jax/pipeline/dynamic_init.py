@@ -43,9 +43,9 @@ class DynamicInit(NamedTuple):
     """The outcome of a dynamic initialization."""
 
     nav: NavState  # at the window's first frame
-    features: int  # features used (seen in at least 3 frames)
-    accel_std: float  # m/s^2, spread of the specific force over the window (`excitation`)
-    gravity_error: float  # relative: | |g unconstrained| / gravity - 1 | of the linear solution
+    features: int  # features used (seen in at least 3 frames), in the refined window
+    accel_std: float  # m/s^2, spread of the specific force (`excitation`), accepted window
+    gravity_error: float  # relative: | |g unconstrained| / gravity - 1 |, linear solution
     reprojection_px: float  # RMS reprojection error after the refinement
     sigma: dict  # ``noise.init_sigma_*`` name -> the solution's std (from its information)
 
@@ -144,7 +144,8 @@ def _refine(tracks: dict, p_f: dict, y, pre: Preintegrated, R_bc, p_bc, gravity:
     observation over ``y = [v0, g, bg, ba]`` (``|g|`` kept at ``gravity`` on its tangent
     plane; the biases with a zero-mean prior of std ``prior_sigma`` (2,)) and the points, each
     point eliminated per feature (Schur complement); Huber weights past 2 sigma. Returns (y,
-    points, RMS reprojection error); a point that falls behind a camera is dropped."""
+    points, RMS reprojection error, the information of ``y`` on the tangent plane and that
+    plane's basis (12, 11)); a point that falls behind a camera is dropped."""
     y, p_f, rms = y.copy(), dict(p_f), np.inf
     eye = np.eye(3)
     prior = np.diag(np.repeat(1.0 / np.asarray(prior_sigma) ** 2, 3))
@@ -193,7 +194,7 @@ def _refine(tracks: dict, p_f: dict, y, pre: Preintegrated, R_bc, p_bc, gravity:
             p_f[i] = p_f[i] + H_ff_inv @ (g_f - H_fy @ step)
         y = y + basis @ step
         y[3:6] *= gravity / np.linalg.norm(y[3:6])
-    return y, p_f, rms, S
+    return y, p_f, rms, S, basis
 
 
 def skew_np(v) -> np.ndarray:
@@ -258,9 +259,12 @@ def dynamic_initialize(frames, t_frames, imu: ImuSamples, config: Config) -> Dyn
 
 
 class _Solution(NamedTuple):
+    """A refined solution and what `_extended` compares another one with."""
+
     init: DynamicInit
     y: np.ndarray  # (12,) [v0, g, bg, ba] in b0
     cov: np.ndarray  # (11, 11) of y on the tangent plane of |g| (`_refine`)
+    tangent: np.ndarray  # (2, 3) that plane's basis of g, the one ``cov`` is in
 
 
 def _tracks(frames) -> dict:
@@ -272,10 +276,11 @@ def _tracks(frames) -> dict:
     return {i: obs for i, obs in tracks.items() if len(obs) >= 3}
 
 
-def _solution(y, p_f, rms, info, t0: float, accel_std: float, gravity_error: float,
+def _solution(refined, t0: float, accel_std: float, gravity_error: float,
               config: Config) -> _Solution:
-    """The start that ``y`` (`_refine`'s result, with its information ``info``) stands for.
+    """The start that `_refine`'s result ``refined`` stands for.
     Roll and pitch from ``g``, yaw and position 0."""
+    y, p_f, rms, info, basis = refined
     cov = np.linalg.pinv(info, hermitian=True)
     gravity = config.imu.gravity
     sigma = {"init_sigma_velocity": np.sqrt(np.max(np.diag(cov)[0:3])),
@@ -288,7 +293,7 @@ def _solution(y, p_f, rms, info, t0: float, accel_std: float, gravity_error: flo
     focal = 0.5 * sum(config.camera.intrinsics[:2])
     init = DynamicInit(nav, len(p_f), accel_std, gravity_error, rms * focal,
                        {k: float(v) for k, v in sigma.items()})
-    return _Solution(init, y, cov)
+    return _Solution(init, y, cov, basis[3:6, 3:5].T)
 
 
 def _refined(tracks, p_f, y, t_frames, imu, config: Config):
@@ -342,13 +347,13 @@ def _accepted(frames, t_frames, imu: ImuSamples, config: Config) -> _Solution:
     g_b0 = gravity_on_sphere(0.5 * (A + A.T), a, gravity)
     y = np.concatenate([M_vv_inv @ (m[:3] - M[:3, 3:] @ g_b0), g_b0])
     p_f = {i: A_pinv @ (c - B @ y) for i, (A_pinv, B, c) in points.items()}
-    y, p_f, rms, info = _refined(tracks, p_f, np.concatenate([y, np.zeros(6)]), t_frames, imu,
-                                 config)
+    refined = _refined(tracks, p_f, np.concatenate([y, np.zeros(6)]), t_frames, imu, config)
+    p_f = refined[1]
     if _behind(tracks, p_f, config):
         raise NotInitializedError(
             f"dynamic initialization: the solution in {span} puts {len(tracks) - len(p_f)} of "
             f"{len(tracks)} features behind the cameras (at most 20 % may be)")
-    found = _solution(y, p_f, rms, info, t_frames[0], accel_std, gravity_error, config)
+    found = _solution(refined, t_frames[0], accel_std, gravity_error, config)
     sigma = found.init.sigma
     if (sigma["init_sigma_velocity"] > dcfg.max_velocity_sigma
             or np.degrees(sigma["init_sigma_attitude"]) > dcfg.max_tilt_sigma_deg):
@@ -369,11 +374,13 @@ def _extended(found: _Solution, frames, t_frames, imu: ImuSamples, config: Confi
     parallax and a longer lever on gravity and the velocity (on simulated in-flight starts,
     refined over 3 s, the ATE ratio to a ground-truth start fell from 1.3-5.9 to 0.8-1.4).
     The longer window's points are triangulated at ``found``'s ``v0``, ``g`` and biases.
-    ``found`` itself is kept when the refinement loses over 20 % of its points or moves
-    velocity and tilt (5 dof, in ``found``'s covariance) past the 99.9 % chi-square bound: a
-    refinement led astray is not trusted over the solution whose acceptance was tested."""
-    if t_frames[-1] > imu.t[-1]:
-        return found.init
+    ``found`` itself is kept when the refinement loses over 20 % of the longer window's points
+    or moves velocity and tilt (5 dof, in ``found``'s covariance: a loose bound, the longer
+    window holds ``found``'s data too) past the 99.9 % chi-square bound: a refinement led
+    astray is not trusted over the solution whose acceptance was tested. Frames past the
+    IMU's end are left out."""
+    n = int(np.searchsorted(t_frames, imu.t[-1], side="right"))  # the frames the IMU covers
+    frames, t_frames = frames[:n], t_frames[:n]
     tracks = _tracks(frames)
     R_k, dp_k = preintegrate(imu, t_frames, found.y[6:9], found.y[9:12])
     t_rel = t_frames - t_frames[0]
@@ -382,11 +389,11 @@ def _extended(found: _Solution, frames, t_frames, imu: ImuSamples, config: Confi
     for i, obs in tracks.items():
         A, B, c = _feature_equations(obs, t_rel, R_k, dp_k, R_bc, p_bc)
         p_f[i] = np.linalg.pinv(A) @ (c - B @ found.y[:6])
-    y, p_f, rms, info = _refined(tracks, p_f, found.y, t_frames, imu, config)
-    tangent = np.linalg.svd(found.y[None, 3:6])[2][1:]  # `_refine`'s basis of the g plane
-    d = np.concatenate([y[:3] - found.y[:3], tangent @ (y[3:6] - found.y[3:6])])
-    if _behind(tracks, p_f, config) or d @ np.linalg.solve(found.cov[:5, :5], d) > AGREE_CHI2_5:
+    refined = _refined(tracks, p_f, found.y, t_frames, imu, config)
+    y = refined[0]
+    d = np.concatenate([y[:3] - found.y[:3], found.tangent @ (y[3:6] - found.y[3:6])])
+    m2 = d @ np.linalg.pinv(found.cov[:5, :5], hermitian=True) @ d
+    if _behind(tracks, refined[1], config) or m2 > AGREE_CHI2_5:
         return found.init
     short = found.init
-    return _solution(y, p_f, rms, info, t_frames[0], short.accel_std, short.gravity_error,
-                     config).init
+    return _solution(refined, t_frames[0], short.accel_std, short.gravity_error, config).init

@@ -72,9 +72,9 @@ def test_in_flight_start_through_the_command_line(config, tmp_path, seed):
     biases), replayed as a user would: ``msckf-jax replay tracks.csv --init auto`` initializes
     from its first 3 s (accepted on the first 1.5 s, refined over 3 s; static initialization is
     refused: the IMU is not still) and ends within 2x the ATE of the ground-truth start.
-    Measured, the ratio over seeds 0-9: 1.27, 1.03, 1.09, 0.80, 1.03, 1.12, 1.39, 1.52, 1.05,
-    1.05; with the solution of the first 1.5 s alone it was 1.27, 1.88, 2.89, 2.13, 2.84, 1.86,
-    1.66, 1.61, 2.27, 5.90 (the start's velocity error of up to 0.22 m/s held the difference)."""
+    Measured, the ratio over seeds 0-9: 1.14, 1.01, 1.09, 0.80, 1.03, 1.02, 1.41, 1.36, 1.05,
+    1.02; with the solution of the first 1.5 s alone it was 1.27, 1.88, 2.89, 2.13, 2.84, 1.86,
+    1.66, 1.61, 2.27, 5.90 (the start's velocity error of up to 0.3 m/s held the difference)."""
     traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
     sim = sequence.simulate(traj, config, seed=seed, prior_biases=True)
     write_tracks_csv(tmp_path / "tracks.csv", sim, config.camera)
@@ -100,7 +100,8 @@ def test_refinement_over_the_longer_window_is_checked(config):
     0.032-0.038, where the 1.5 s solution's std is 0.12). A refinement that moves velocity and
     tilt past the 99.9 % bound of the accepted solution's covariance is not trusted (the
     accepted solution is kept): the case built to break it shifts every feature of the later
-    frames by 0.05 (normalized; ~23 px)."""
+    frames by 0.05 (normalized; ~23 px). Measured: the refinement keeps 202 of 207 points but
+    moves 476 in that chi-square (bound 20.5), so it is the agreement that refuses it."""
     traj = trajectory.figure_eight(6.0, R_bc=config.camera.R_bc)
     sim = sequence.simulate(traj, config, seed=0, prior_biases=True)
     short = dynamic_initialize(*_window(sim, config), config)
