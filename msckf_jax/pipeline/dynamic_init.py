@@ -385,10 +385,8 @@ def _extended(found: _Solution, frames, t_frames, imu: ImuSamples, config: Confi
     R_k, dp_k = preintegrate(imu, t_frames, found.y[6:9], found.y[9:12])
     t_rel = t_frames - t_frames[0]
     R_bc, p_bc = config.camera.R_bc, config.camera.p_bc
-    p_f = {}
-    for i, obs in tracks.items():
-        A, B, c = _feature_equations(obs, t_rel, R_k, dp_k, R_bc, p_bc)
-        p_f[i] = np.linalg.pinv(A) @ (c - B @ found.y[:6])
+    points = _reduced_system(tracks, t_rel, R_k, dp_k, R_bc, p_bc)[2]
+    p_f = {i: A_pinv @ (c - B @ found.y[:6]) for i, (A_pinv, B, c) in points.items()}
     refined = _refined(tracks, p_f, found.y, t_frames, imu, config)
     y = refined[0]
     d = np.concatenate([y[:3] - found.y[:3], found.tangent @ (y[3:6] - found.y[3:6])])
