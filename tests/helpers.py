@@ -88,8 +88,9 @@ def random_nav(rng):
 
 
 def window_state(config, rng, N, L=0):
-    """A filter state with ``N`` valid clones along a 1 m line, ``L`` empty landmark slots and
-    a random, correlated covariance over the IMU and the clones (landmark rows zero)."""
+    """A filter state with ``N`` valid clones along a 1 m line (each its own first estimate:
+    the extrinsic is the identity), ``L`` empty landmark slots and a random, correlated
+    covariance over the IMU and the clones (landmark rows zero)."""
     state = initial_state(random_nav(rng), config.noise, N, 4, L)
     q_nc = jnp.stack([quat_from_rotvec(jnp.asarray(rng.normal(size=3) * 0.1)) for _ in range(N)])
     p_nc = jnp.asarray(np.linspace(0, 1.0, N)[:, None] * [1.0, 0.2, 0.1])
@@ -97,6 +98,6 @@ def window_state(config, rng, N, L=0):
     B = rng.normal(size=(n, n))
     P = np.zeros((n + LANDMARK_DIM * L,) * 2)
     P[:n, :n] = 1e-4 * B @ B.T / n + 1e-6 * np.eye(n)
-    clones = state.clones._replace(q_nc=q_nc, p_nc=p_nc, q_nc_fej=q_nc, p_nc_fej=p_nc,
+    clones = state.clones._replace(q_nc=q_nc, p_nc=p_nc, q_nb_fej=q_nc, p_nb_fej=p_nc,
                                    valid=jnp.ones(N, bool), frame=jnp.arange(N, dtype=jnp.int32))
     return state._replace(clones=clones, P=jnp.asarray(P))

@@ -45,8 +45,12 @@ def _tune(args) -> int:
     save_config(tuned.config, out)
     label = "mean squared position error (m^2)" if args.loss == "ate" else "NLL per frame"
     plot = plot_losses(out.with_name(out.stem + "_loss.png"), tuned.result.losses, label)
-    print(f"loss {float(tuned.result.losses[0]):.6g} -> {tuned.result.best_loss:.6g}; wrote "
-          f"{out} and {plot}")
+    result = tuned.result
+    kept = "Adam's result" if result.adam_kept else "the start (Adam's result was worse)"
+    print(f"common factor on the noise: x{result.factors[0]:.3g} before Adam, "
+          f"x{result.factors[1]:.3g} after; kept {kept}")
+    print(f"loss {float(result.losses[0]):.6g} -> {result.best_loss:.6g}; wrote {out} and "
+          f"{plot}")
     if tuned.ate is not None:
         train, held = tuned.segments
         print(f"ATE train ({train} segments) {tuned.ate['train_before']:.4f} -> "

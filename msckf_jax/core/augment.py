@@ -7,6 +7,7 @@ last measured body rate and the velocity, so that the offset estimate enters the
 through it every measurement, with the Jacobian of `clone_jacobian`.
 """
 
+import jax
 import jax.numpy as jnp
 from jax import lax
 
@@ -14,7 +15,6 @@ from msckf_jax.core.geometry import (
     quat_from_rotvec,
     quat_mul,
     quat_to_rot,
-    rot_to_quat,
     skew,
     so3_left_jacobian,
 )
@@ -29,24 +29,39 @@ from msckf_jax.core.state import (
     TIME_OFFSET,
     VEL,
     Calibration,
+    CloneWindow,
     FilterState,
     NavState,
     clone_index,
 )
 
 
-def camera_pose(q_nb, p_n, R_bc, p_bc):
-    """Camera pose in n from the body pose and the extrinsic, eq (15): (q_nc, p_nc)."""
-    q_nc = quat_mul(q_nb, rot_to_quat(R_bc))
-    return q_nc, p_n + quat_to_rot(q_nb) @ p_bc
+def camera_pose(q_nb, p_n, calib: Calibration):
+    """Camera pose (q_nc, p_nc) in n of the body pose ``(q_nb, p_n)`` with the extrinsic of
+    ``calib``, eq (15)."""
+    return quat_mul(q_nb, calib.q_bc), p_n + quat_to_rot(q_nb) @ calib.p_bc
+
+
+def body_pose(nav: NavState, omega_b, delta):
+    """Body pose (q_nb, p_n) at IMU time ``nav.t + delta`` (s): moved on at the bias-corrected
+    rate ``omega_b - bg_b`` (rad/s) and the velocity ``v_n``."""
+    q_nb = quat_mul(nav.q_nb, quat_from_rotvec((omega_b - nav.bg_b) * delta))
+    return q_nb, nav.p_n + nav.v_n * delta
 
 
 def clone_pose(nav: NavState, omega_b, calib: Calibration, delta):
-    """Camera pose (q_nc, p_nc) at IMU time ``nav.t + delta`` (s): the body moved on at the
-    bias-corrected rate ``omega_b - bg_b`` (rad/s) and velocity ``v_n``, then the extrinsic."""
-    q_nb = quat_mul(nav.q_nb, quat_from_rotvec((omega_b - nav.bg_b) * delta))
-    p_n = nav.p_n + nav.v_n * delta
-    return quat_mul(q_nb, calib.q_bc), p_n + quat_to_rot(q_nb) @ calib.p_bc
+    """Camera pose (q_nc, p_nc) at IMU time ``nav.t + delta`` (s): `body_pose`, then the
+    extrinsic."""
+    return camera_pose(*body_pose(nav, omega_b, delta), calib)
+
+
+def first_estimates(clones: CloneWindow, calib: Calibration):
+    """The clones' camera poses for the first-estimate Jacobians, (N, 4) and (N, 3): each
+    clone's body-pose first estimate with the extrinsic's current estimate (OpenVINS's choice),
+    so that a correction of an estimated extrinsic reaches the Jacobians. (A camera pose frozen
+    with the extrinsic at cloning kept the extrinsic's error for the clone's life; on the six
+    misconfigured flights of ``test_calibration`` the mean ATE went 0.0366 -> 0.0359 m.)"""
+    return jax.vmap(lambda q, p: camera_pose(q, p, calib))(clones.q_nb_fej, clones.p_nb_fej)
 
 
 def clone_jacobian(nav: NavState, omega_b, calib: Calibration, delta) -> jnp.ndarray:
@@ -74,14 +89,15 @@ def augment(state: FilterState, slot, frame, time_offset_s0: float,
     """Clone the camera pose at this image's IMU time into the empty window ``slot`` and grow
     P accordingly; ``time_offset_s0``: the configured offset the propagation used.
 
-    The clone's first estimate is the camera pose of the IMU state's first estimate (the pose
-    as propagated, before this frame's updates), as if cloned before them; with ``fej`` the
+    The clone's first estimate is the body pose of the IMU state's first estimate (the pose
+    as propagated, before this frame's updates), as if cloned before them (its camera pose:
+    `first_estimates`); with ``fej`` the
     Jacobian `clone_jacobian` is taken there too, so the clone's unobservable directions are
     those of the IMU state's."""
     nav, calib = state.nav, state.calib
     delta = calib.time_offset_s - time_offset_s0
     q_nc, p_nc = clone_pose(nav, state.omega_b, calib, delta)
-    q_nc_fej, p_nc_fej = clone_pose(state.nav_fej, state.omega_b, calib, delta)
+    q_nb_fej, p_nb_fej = body_pose(state.nav_fej, state.omega_b, delta)
     lin = state.nav_fej._replace(bg_b=nav.bg_b) if fej else nav
     J = clone_jacobian(lin, state.omega_b, calib, delta)
     P = state.P
@@ -95,8 +111,8 @@ def augment(state: FilterState, slot, frame, time_offset_s0: float,
     clones = c._replace(
         q_nc=c.q_nc.at[slot].set(q_nc),
         p_nc=c.p_nc.at[slot].set(p_nc),
-        q_nc_fej=c.q_nc_fej.at[slot].set(q_nc_fej),
-        p_nc_fej=c.p_nc_fej.at[slot].set(p_nc_fej),
+        q_nb_fej=c.q_nb_fej.at[slot].set(q_nb_fej),
+        p_nb_fej=c.p_nb_fej.at[slot].set(p_nb_fej),
         frame=c.frame.at[slot].set(frame),
         valid=c.valid.at[slot].set(True),
     )

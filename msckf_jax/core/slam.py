@@ -25,6 +25,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from msckf_jax.core.augment import first_estimates
 from msckf_jax.core.geometry import quat_to_rot, skew
 from msckf_jax.core.linalg import inv_logdet_spd
 from msckf_jax.core.state import (
@@ -161,7 +162,8 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     N, L = c.valid.shape[0], lm.valid.shape[0]
     anchor, _ = _newest_clone(c, -1)
     q_A, p_A = c.q_nc[anchor], c.p_nc[anchor]
-    q_A_fej, p_A_fej = c.q_nc_fej[anchor], c.p_nc_fej[anchor]
+    q_fej, p_fej = first_estimates(c, state.calib)
+    q_A_fej, p_A_fej = q_fej[anchor], p_fej[anchor]
     use = promote & points.usable & ~lm.valid[promote_slot]
     ahead = p_A + quat_to_rot(q_A)[:, 2]  # a finite stand-in for the rows not used
     p_f, p_lin = (jnp.where(use[:, None], x, ahead) for x in (points.p_f_n, points.p_lin))
@@ -215,9 +217,10 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
     a = jnp.where(lm.valid, lm.anchor, new)  # empty slots: an identity change, finite
     lam = jax.vmap(change_anchor, (0, 0, 0, None, None))(lm.lam, c.q_nc[a], c.p_nc[a],
                                                           c.q_nc[new], c.p_nc[new])
+    q_fej, p_fej = first_estimates(c, state.calib)
     lam_fej = jax.vmap(change_anchor, (0, 0, 0, None, None))(
-        lm.lam_fej, c.q_nc_fej[a], c.p_nc_fej[a], c.q_nc_fej[new], c.p_nc_fej[new])
-    q, p, x = (c.q_nc_fej, c.p_nc_fej, lm.lam_fej) if fej else (c.q_nc, c.p_nc, lm.lam)
+        lm.lam_fej, q_fej[a], p_fej[a], q_fej[new], p_fej[new])
+    q, p, x = (q_fej, p_fej, lm.lam_fej) if fej else (c.q_nc, c.p_nc, lm.lam)
     G_lam, G_old, G_new = jax.vmap(change_anchor_jacobians, (0, 0, 0, None, None))(
         x, q[a], p[a], q[new], p[new])
     G = jnp.concatenate([_clone_columns(a, G_old, N) + _clone_columns(new, G_new, N),
@@ -267,8 +270,9 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
     lam_fej = jnp.where(lm.valid[:, None], lm.lam_fej, jnp.array([0.0, 0.0, 1.0]))
     lm = lm._replace(anchor=jnp.where(lm.valid, lm.anchor, slot))
     if fej:
+        q_fej, p_fej = first_estimates(c, state.calib)
         blocks = jax.vmap(lambda z, x, a: landmark_blocks(
-            z, x, c.q_nc_fej[a], c.p_nc_fej[a], c.q_nc_fej[slot], c.p_nc_fej[slot]))(
+            z, x, q_fej[a], p_fej[a], q_fej[slot], p_fej[slot]))(
             xy, lam_fej, lm.anchor)
         blocks = blocks._replace(r=jax.vmap(lambda z, x, a: landmark_residual(
             z, x, c.q_nc[a], c.p_nc[a], c.q_nc[slot], c.p_nc[slot]))(xy, lam, lm.anchor))

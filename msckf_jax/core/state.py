@@ -51,8 +51,9 @@ class CloneWindow(NamedTuple):
 
     q_nc: jnp.ndarray  # (N, 4) camera -> nav
     p_nc: jnp.ndarray  # (N, 3) m, camera origin in n
-    q_nc_fej: jnp.ndarray  # (N, 4) first estimate of q_nc (when cloned), for the Jacobians
-    p_nc_fej: jnp.ndarray  # (N, 3) m, first estimate of p_nc
+    q_nb_fej: jnp.ndarray  # (N, 4) first estimate of the body's q_nb at the clone's time, for
+    #                        the Jacobians (with the current extrinsic: `augment.first_estimates`)
+    p_nb_fej: jnp.ndarray  # (N, 3) m, first estimate of the body's p_n at the clone's time
     frame: jnp.ndarray  # (N,) int, frame index of the clone (-1 when empty)
     valid: jnp.ndarray  # (N,) bool
 
@@ -191,8 +192,8 @@ def empty_window(max_clones: int) -> CloneWindow:
     return CloneWindow(
         q_nc=identity,
         p_nc=jnp.zeros((n, 3)),
-        q_nc_fej=identity,
-        p_nc_fej=jnp.zeros((n, 3)),
+        q_nb_fej=identity,
+        p_nb_fej=jnp.zeros((n, 3)),
         frame=jnp.full(n, -1, dtype=jnp.int32),
         valid=jnp.zeros(n, dtype=bool),
     )

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from msckf_jax.config import GATES
+from msckf_jax.core.augment import first_estimates
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_normalize, quat_to_rot, skew
 from msckf_jax.core.linalg import inv_logdet_spd, inv_spd, spd_quadratic_logdet
 from msckf_jax.core.state import (
@@ -200,7 +201,8 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + axis_n)
     obs = obs & usable[:, None]
     if fcfg.fej:  # Jacobians at the clones' first estimates, residuals at the estimates
-        blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc_fej, c.p_nc_fej))(
+        q_fej, p_fej = first_estimates(c, state.calib)
+        blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, q_fej, p_fej))(
             p_f_n, xy, obs)
         blocks = blocks._replace(r=jax.vmap(
             lambda p, a, o: feature_residuals(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs))

@@ -29,8 +29,12 @@ Tuned from a ground-truth start they shrink toward that start's (zero) error; we
 at the datasheet's, a larger process noise would compensate for the too-wide prior.
 
 `tune` runs Adam on the log-parameters (positive by construction) with a cosine schedule, the
-loss averaged over a batch of sequences (`lax.map`). `tune_tracks` tunes on feature-track
-files cut into segments, with a train / held-out split. The helpers at the end (`prepared`,
+loss averaged over a batch of sequences (`lax.map`). One direction the gradient cannot see:
+every noise and sigma value times a common factor leaves the Kalman gain unchanged, and only
+the gate's decisions (constants to the gradient, or Huber weights where features reach the
+quantile) depend on it. `tune` searches that factor on the loss of the filter as configured,
+before Adam and around its result. `tune_tracks` tunes on feature-track files cut into
+segments, with a train / held-out split. The helpers at the end (`prepared`,
 `replay_ate`, `scaled`, `log_distance`) serve ``msckf-jax tune-study`` and notebook 03.
 """
 
@@ -77,14 +81,6 @@ class Reference(NamedTuple):
     p_n: jnp.ndarray  # (T, 3) m
     q_nb: jnp.ndarray  # (T, 4) nearest ground-truth sample
     valid: jnp.ndarray  # (T,) bool, inside the ground truth and not across a gap
-
-
-class TuneResult(NamedTuple):
-    """Outcome of `tune`."""
-
-    noise: NoiseParams  # the parameters of the lowest loss seen
-    losses: np.ndarray  # (steps,) loss at each step's parameters (before its update)
-    best_loss: float
 
 
 def reference_at(gt: GroundTruth, t) -> Reference:
@@ -140,12 +136,16 @@ def differentiable(config: Config) -> Config:
     return with_filter(config, gate="huber")
 
 
-def loss_function(kind: str, config: Config, orientation_weight: float = 0.0):
+def loss_function(kind: str, config: Config, orientation_weight: float = 0.0,
+                  as_configured: bool = False):
     """``(noise, data: LossData) -> loss`` of one replay; ``kind`` "ate" (the data need a
-    ``ref``) or "nll". Cached: the same object for the same static settings."""
+    ``ref``) or "nll"; of the `differentiable` filter, or with ``as_configured`` of the filter
+    as configured (its own gate: the loss `tune` searches the common factor on). Cached: the
+    same object for the same static settings."""
     if kind not in ("ate", "nll"):
         raise ValueError(f"unknown loss {kind!r}: expected 'ate' or 'nll'")
-    return _loss_function(kind, replay_program(differentiable(config)), orientation_weight)
+    program = replay_program(config if as_configured else differentiable(config))
+    return _loss_function(kind, program, orientation_weight)
 
 
 @functools.lru_cache(maxsize=16)
@@ -171,25 +171,76 @@ def _value_and_grad(loss, free: tuple):
     are held (no gradient)."""
     def of_log(theta, batch):
         held = NoiseParams(*(x if f else jax.lax.stop_gradient(x) for x, f in zip(theta, free)))
-        noise = from_log(held)
-        return jnp.mean(jax.lax.map(lambda d: loss(noise, d), batch))
+        return _batch_mean(loss, from_log(held), batch)
 
     return jax.jit(jax.value_and_grad(of_log))
 
 
+def _batch_mean(loss, noise, batch: LossData):
+    """``loss`` averaged over a batch (`batch_data`), one sequence after another."""
+    return jnp.mean(jax.lax.map(lambda d: loss(noise, d), batch))
+
+
 STEPS = 60  # the defaults of `tune` and ``msckf-jax tune``: from 10x and 0.1x off
 LEARNING_RATE = 0.15
+# the common factor on every tuned noise and sigma value, searched before Adam and around its
+# result: the Kalman gain is the same under it, so the gradient sees it only through the gate
+SEARCH_FACTORS = tuple(10.0 ** np.arange(-1.5, 1.51, 0.25))
+REFINE_FACTORS = tuple(10.0 ** np.arange(-0.5, 0.51, 0.125))
+
+
+@functools.lru_cache(maxsize=16)
+def _batch_value(loss):
+    """Jitted ``loss`` averaged over a batch (`batch_data`, `lax.map`)."""
+    return jax.jit(functools.partial(_batch_mean, loss))
+
+
+def common_factor(loss, batch: LossData, noise: NoiseParams, names, factors):
+    """``(value, factor, noise)``: of ``factors``, the one on the parameters ``names`` of
+    ``noise`` with the lowest ``loss`` averaged over ``batch`` (non-finite values skipped;
+    factor 1 if none is finite)."""
+    best = (np.inf, 1.0, noise)
+    value = _batch_value(loss)
+    for factor in factors:
+        candidate = scaled(noise, names, float(factor))
+        v = float(value(candidate, batch))
+        if np.isfinite(v) and v < best[0]:
+            best = (v, float(factor), candidate)
+    return best
+
+
+class TuneResult(NamedTuple):
+    """Outcome of `tune`."""
+
+    noise: NoiseParams  # the tuned parameters
+    losses: np.ndarray  # (steps,) loss at each step's parameters (before its update)
+    best_loss: float  # the lowest of ``losses``
+    factors: tuple[float, float] = (1.0, 1.0)  # common factors found before and after Adam
+    adam_kept: bool = True  # False: the factor-searched start did better as configured
 
 
 def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RATE, names=None,
-         progress=False) -> TuneResult:
+         progress=False, search=None) -> TuneResult:
     """Minimize ``loss(noise, data)`` averaged over ``data`` (one `LossData`, or a list of
     them of one frame count) with Adam on the logs of the parameters in ``names`` (default:
     all), cosine-decayed learning rate (per step, in log units, to a tenth). Non-finite losses
-    and gradients (a diverged replay) are skipped. Returns the best parameters seen. Compiled
-    once per (loss, names, data shapes)."""
+    and gradients (a diverged replay) are skipped; Adam's result is the best parameters seen.
+
+    ``search``: the same loss of the filter as configured (``loss_function(...,
+    as_configured=True)``). Every noise and sigma value among ``names`` times one common
+    factor leaves the Kalman gain as it is, so the gradient sees that direction only through
+    the gate (and not at all where no feature is near it: from every value 10x on the real
+    tracks, 60 steps ended at 1.45x the datasheet's ATE). With ``search`` that factor is
+    searched instead: over `SEARCH_FACTORS` before Adam starts, and over `REFINE_FACTORS`
+    around its result; of the two, the one with the lower ``search`` loss is returned.
+    Compiled once per (loss, names, data shapes)."""
     batch = batch_data([data] if isinstance(data, LossData) else list(data))
     names = NoiseParams._fields if names is None else tuple(names)
+    common = tuple(n for n in names if n in NOISE_AND_SIGMA)
+    factors, adam_kept = (1.0, 1.0), True
+    if search is not None:
+        start_value, factor0, noise0 = common_factor(search, batch, noise0, common,
+                                                     SEARCH_FACTORS)
     value_and_grad = _value_and_grad(loss, tuple(n in names for n in NoiseParams._fields))
     schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.1)
     opt = optax.adam(schedule)
@@ -211,7 +262,12 @@ def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RA
             bar.set_postfix(loss=f"{value:.5g}")
             bar.update()
     noise = NoiseParams(*(float(x) for x in from_log(best[1])))
-    return TuneResult(noise, np.asarray(losses), best[0])
+    if search is not None:
+        end_value, factor1, noise = common_factor(search, batch, noise, common, REFINE_FACTORS)
+        factors, adam_kept = (factor0, factor1), end_value <= start_value
+        if not adam_kept:
+            noise = NoiseParams(*(float(x) for x in noise0))
+    return TuneResult(noise, np.asarray(losses), best[0], factors, adam_kept)
 
 
 class Split(NamedTuple):
@@ -277,6 +333,7 @@ def tune_tracks(tracks_paths, loss_kind: str, gt_paths=(), config_path=None, ste
         raise InputError(f"{len(tracks)} track files but {len(gt_paths)} ground-truth files: "
                          "give one --gt per track file")
     loss = loss_function(loss_kind, config)
+    search = loss_function(loss_kind, config, as_configured=True)
     if not gt_paths:
         if loss_kind == "ate":
             raise InputError("--loss ate needs ground truth (--gt)")
@@ -287,7 +344,8 @@ def tune_tracks(tracks_paths, loss_kind: str, gt_paths=(), config_path=None, ste
         nav0 = start_state("static", imu, float(imu_frame_times(tracks[0].frame_t, config)[0]),
                            None, None, config).nav
         data = loss_data(prepare(tracks[0], config, nav0), nav0)
-        result = tune(loss, data, config.noise, steps, learning_rate, progress=progress)
+        result = tune(loss, data, config.noise, steps, learning_rate, progress=progress,
+                      search=search)
         return TunedConfig(dataclasses.replace(config, noise=result.noise), result, None, (1, 0))
     rate = 1.0 / float(np.median(np.diff(tracks[0].frame_t)))
     frames = len(tracks[0].frame_t) if segment_s <= 0 else max(int(round(segment_s * rate)), 2)
@@ -301,7 +359,7 @@ def tune_tracks(tracks_paths, loss_kind: str, gt_paths=(), config_path=None, ste
         train += cut[:len(cut) - held_out]
         test += cut[len(cut) - held_out:]
     result = tune(loss, [s.data for s in train], config.noise, steps, learning_rate,
-                  progress=progress)
+                  progress=progress, search=search)
     ate = {"train_before": mean_ate(config.noise, train, config),
            "train_after": mean_ate(result.noise, train, config)}
     if test:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from msckf_jax.core import slam
+from msckf_jax.core.augment import first_estimates
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot
 from msckf_jax.core.state import CLONE_DIM, CORE_DIM, clone_index
 from msckf_jax.core.triangulate import OK, triangulate
@@ -317,7 +318,7 @@ def _yaw_direction(state):
     N = np.zeros(state.P.shape[0])
     N[0:3], N[3:6] = -e_z, np.cross(e_z, state.nav.v_n)
     N[6:9] = np.cross(e_z, state.nav.p_n)
-    for i, p in enumerate(np.asarray(state.clones.p_nc_fej)):
+    for i, p in enumerate(np.asarray(first_estimates(state.clones, state.calib)[1])):
         N[clone_index(i):clone_index(i) + 3] = -e_z
         N[clone_index(i) + 3:clone_index(i) + 6] = np.cross(e_z, p)
     return N

@@ -88,11 +88,14 @@ def test_misconfigured_extrinsic_and_clock_are_recovered(config, flights):
 
 def test_calibrated_ate_over_seeds(config, flights):
     """Over six flights the misconfigured, calibrated runs' mean ATE is within 1.25x that of
-    the same filter on the right configuration (measured: 0.0366 m against 0.0306 m, 1.20x;
-    over seeds 0-7 1.19x). One flight's ratio moves with its noise draw (0.79-1.76x on these
-    seeds: the first seconds, before the calibration has converged, hold the difference), so
-    the goal is asserted on the mean. Every flight ends within 0.5 deg and 2 ms, and its
-    translation within 3 sigma (within 1.5 cm on 7 of seeds 0-7; 1.69 cm on seed 2)."""
+    the same filter on the right configuration (measured: 0.0359 m against 0.0306 m, 1.18x;
+    over seeds 0-7 1.19x; against the filter estimating nothing, 0.0277 m, 1.30x). One
+    flight's ratio moves with its noise draw (0.80-1.79x on seeds 0-7: the first seconds,
+    before the calibration has converged, hold the difference; between the two right runs
+    alone it is 0.89-1.35x), so the goal is asserted on the mean. Every flight ends within
+    0.5 deg and 2 ms, and its translation within 3 sigma (within 1.5 cm on 7 of seeds 0-7;
+    1.67 cm on seed 2, along body x, the least observable axis: final sigma 0.7 cm against
+    0.26 and 0.15 cm)."""
     ates = np.array([[ate, right] for _, ate, right in flights.values()])
     for seed, (out, ate, right) in flights.items():
         rot_err, p_err, td_err = _errors(config, out)

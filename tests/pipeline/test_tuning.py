@@ -83,25 +83,49 @@ def test_gradients_match_finite_differences(real_part, losses, loss_values, conf
     assert np.sum(np.abs(jac) > 1e-6 * scale) == 2 * 12  # all but init_sigma_position
 
 
-def test_nll_tuning_recovers_from_an_overconfident_start(config, losses):
+@pytest.mark.parametrize("factor", [0.1, 10.0])
+def test_nll_tuning_recovers_from_either_side(config, losses, factor):
     """A 4 s simulated figure-eight with the configured (true) noise, started from the truth;
-    every noise and sigma value 10x too small, so the hard gate rejects every feature (the old
-    NLL, over the fused features, had no gradient at all): `tune` with its default learning
-    rate brings the sensor noise within a factor of 2 of the truth (RMS over the five)."""
+    every noise and sigma value 10x too small (the hard gate rejects every feature; the old
+    NLL, over the fused features, had no gradient at all) or 10x too large: `tune` with its
+    default learning rate brings the sensor noise within a factor of 2 of the truth (RMS over
+    the five)."""
     traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
     sim = sequence.simulate(traj, config, seed=3, duration_s=4.0, prior_biases=True)
     train = tuning.prepared(sequence.track_sequence(sim), sim.truth, config)
     truth = config.noise
-    start = tuning.scaled(truth, NOISE_AND_SIGMA, 0.1)
+    start = tuning.scaled(truth, NOISE_AND_SIGMA, factor)
     loss = losses[1]
     result = tuning.tune(loss, train.data, start, steps=25)
     off = {name: tuning.log_distance(noise, truth, SENSOR_NOISE)
            for name, noise in (("start", start), ("tuned", result.noise))}
-    print(f"\nnll x0.1: loss {result.losses[0]:.5g} -> {result.best_loss:.5g}; log10 off "
+    print(f"\nnll x{factor:g}: loss {result.losses[0]:.5g} -> {result.best_loss:.5g}; log10 off "
           f"{off['start']:.2f} -> {off['tuned']:.2f}")
     assert result.best_loss < result.losses[0] and np.isfinite(result.losses).all()
     assert off["start"] == pytest.approx(1.0) and off["tuned"] < np.log10(2.0)
     assert compiled_variants(tuning._value_and_grad(loss, FREE)) == 1  # no recompilation per step
+
+
+def test_common_factor_is_searched_on_the_filter_as_configured(real_part, config):
+    """Every noise and sigma value times one factor leaves the Kalman gain as it is. On the
+    real 4 s part no feature comes near the gate at 7x, so the filter's loss at 7x equals the
+    datasheet's (the gradient has nothing to follow along that direction); at 1/7x the gate
+    rejects features and the loss is about 12x. From 1/7x the search finds a factor that
+    brings it back within 1.1x the datasheet's."""
+    search = tuning.loss_function("ate", config, orientation_weight=1.0, as_configured=True)
+    batch = tuning.batch_data([real_part])
+
+    def value(noise, factors=(1.0,)):
+        return tuning.common_factor(search, batch, noise, NOISE_AND_SIGMA, factors)
+
+    datasheet = value(config.noise)[0]
+    assert value(config.noise, (7.0,))[0] == pytest.approx(datasheet, rel=1e-6)
+    start = tuning.scaled(config.noise, NOISE_AND_SIGMA, 1 / 7)
+    best, factor, _ = value(start, tuning.SEARCH_FACTORS)
+    print(f"\nloss at 1/7x {value(start)[0]:.4g}, searched x{factor:.3g} {best:.4g} "
+          f"(datasheet {datasheet:.4g})")
+    assert value(start)[0] > 5 * datasheet
+    assert factor > 1 and best <= 1.1 * datasheet
 
 
 def test_nll_counts_gated_features(real_part, losses, config):
@@ -147,7 +171,12 @@ def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, t
     assert "2 track files but 1 ground-truth files" in capsys.readouterr().err
     noise = load_config(tuned).noise
     changed = [n for n in NoiseParams._fields if getattr(noise, n) != getattr(config.noise, n)]
-    assert changed and all(np.isfinite(getattr(noise, n)) and getattr(noise, n) > 0
+    searched = re.search(r"common factor on the noise: x(\S+) before Adam, x(\S+) after; kept "
+                         r"(Adam's result|the start)", printed)
+    assert searched, printed
+    # unchanged only where the search kept the factor 1 and Adam's result was worse
+    assert changed or (searched[1] == "1" and searched[3] == "the start")
+    assert all(np.isfinite(getattr(noise, n)) and getattr(noise, n) > 0
                            for n in NoiseParams._fields)
     assert (tmp_path / "tuned_loss.png").stat().st_size > 1000
     out = tmp_path / "out"
