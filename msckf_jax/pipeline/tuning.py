@@ -230,9 +230,12 @@ def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RA
     as_configured=True)``). Every noise and sigma value among ``names`` times one common
     factor leaves the Kalman gain as it is, so the gradient sees that direction only through
     the gate (and not at all where no feature is near it: from every value 10x on the real
-    tracks, 60 steps ended at 1.45x the datasheet's ATE). With ``search`` that factor is
-    searched instead: over `SEARCH_FACTORS` before Adam starts, and over `REFINE_FACTORS`
-    around its result; of the two, the one with the lower ``search`` loss is returned.
+    tracks, 60 steps ended at 1.94x the datasheet's ATE; with the search, 1.03x). With
+    ``search`` that factor is searched instead: over `SEARCH_FACTORS` before Adam starts, and
+    over `REFINE_FACTORS` around its result; of the two, the one with the lower ``search``
+    loss is returned. (A start no common factor mends, the IMU values 10x and the pixel noise
+    0.1x, was not recovered with or without it: the search found a factor that gates every
+    feature, which scores well on short segments from a ground-truth start.)
     Compiled once per (loss, names, data shapes)."""
     batch = batch_data([data] if isinstance(data, LossData) else list(data))
     names = NoiseParams._fields if names is None else tuple(names)
