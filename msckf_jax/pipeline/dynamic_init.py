@@ -127,6 +127,11 @@ def _reduced_system(tracks: dict, t_rel, R_k, dp_k, R_bc, p_bc):
     return M, m, points
 
 
+def _points_at(points: dict, y) -> dict:
+    """Each feature's point at ``y = [v0, g]`` (6,), from `_reduced_system`'s ``points``."""
+    return {i: A_pinv @ (c - B @ y) for i, (A_pinv, B, c) in points.items()}
+
+
 class Preintegrated(NamedTuple):
     """The window's IMU, preintegrated at zero bias, with its bias sensitivities."""
 
@@ -346,8 +351,8 @@ def _accepted(frames, t_frames, imu: ImuSamples, config: Config) -> _Solution:
     a = m[3:] - M[3:, :3] @ M_vv_inv @ m[:3]
     g_b0 = gravity_on_sphere(0.5 * (A + A.T), a, gravity)
     y = np.concatenate([M_vv_inv @ (m[:3] - M[:3, 3:] @ g_b0), g_b0])
-    p_f = {i: A_pinv @ (c - B @ y) for i, (A_pinv, B, c) in points.items()}
-    refined = _refined(tracks, p_f, np.concatenate([y, np.zeros(6)]), t_frames, imu, config)
+    refined = _refined(tracks, _points_at(points, y), np.concatenate([y, np.zeros(6)]),
+                       t_frames, imu, config)
     p_f = refined[1]
     if _behind(tracks, p_f, config):
         raise NotInitializedError(
@@ -386,8 +391,7 @@ def _extended(found: _Solution, frames, t_frames, imu: ImuSamples, config: Confi
     t_rel = t_frames - t_frames[0]
     R_bc, p_bc = config.camera.R_bc, config.camera.p_bc
     points = _reduced_system(tracks, t_rel, R_k, dp_k, R_bc, p_bc)[2]
-    p_f = {i: A_pinv @ (c - B @ found.y[:6]) for i, (A_pinv, B, c) in points.items()}
-    refined = _refined(tracks, p_f, found.y, t_frames, imu, config)
+    refined = _refined(tracks, _points_at(points, found.y[:6]), found.y, t_frames, imu, config)
     y = refined[0]
     d = np.concatenate([y[:3] - found.y[:3], found.tangent @ (y[3:6] - found.y[3:6])])
     m2 = d @ np.linalg.pinv(found.cov[:5, :5], hermitian=True) @ d

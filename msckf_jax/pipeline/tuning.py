@@ -269,7 +269,7 @@ def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RA
         end_value, factor1, noise = common_factor(search, batch, noise, common, REFINE_FACTORS)
         factors, adam_kept = (factor0, factor1), end_value <= start_value
         if not adam_kept:
-            noise = NoiseParams(*(float(x) for x in noise0))
+            noise = noise0
     return TuneResult(noise, np.asarray(losses), best[0], factors, adam_kept)
 
 
