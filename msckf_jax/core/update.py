@@ -8,9 +8,11 @@ continuous in the noise, so a gradient sees the features an overconfident filter
 features are fused in information form: with ``A = sum H0^T H0 / s^2``
 and ``b = sum H0^T r0 / s^2`` the update ``dx = (I + P A)^-1 P b``, ``P+ = (I + P A)^-1 P``
 (symmetrized) equals the Kalman update of the stacked projected rows (the QR-compressed one),
-needs no inverse of P (empty slots are zero), and never forms the stacked rows. Because each
-``H_x`` is block diagonal over clones, ``H0^T H0 = H_x^T H_x - (H_f^T H_x)^T F^-1 (H_f^T H_x)``
-with ``F = H_f^T H_f`` (3x3) costs O(N^2) per feature. No QR; why: see `linalg`.
+needs no inverse of P (empty slots are zero), and never forms the stacked rows; it is solved
+in the window's 6N dimensions alone (`_information_update`). Because each ``H_x`` is block
+diagonal over clones, ``H0^T H0 = H_x^T H_x - (H_f^T H_x)^T F^-1 (H_f^T H_x)`` with
+``F = H_f^T H_f`` (3x3): the diagonal blocks per feature, the rank-3 terms of all features in
+one product (`projected_information`). No QR; why: see `linalg`.
 """
 
 import math
@@ -154,15 +156,29 @@ def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
     return FeatureBlocks(r, H_c, H_dp * m[:, None, None])
 
 
-def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
-    """Projected information (6N x 6N), vector (6N), NIS and log det S0 of one feature, and
-    ``F^-1`` and ``B = H_f^T H_x``.
+class NullSpaceTerms(NamedTuple):
+    """One feature's null-space-projected measurement, in the pieces its information is
+    summed from (`projected_information`)."""
 
-    With ``F = H_f^T H_f`` the projector on the left null space of ``H_f`` is
-    ``Pi = I - H_f F^-1 H_f^T = V V^T``. The gate uses ``S = Pi H_x P H_x^T Pi + s^2 I``
-    (2N square), whose inverse is ``V S0^-1 V^T + (I - Pi) / s^2``: hence
-    ``(Pi r)^T S^-1 (Pi r) = r0^T S0^-1 r0`` and ``log det S = log det S0 + 3 log s^2``.
-    S0 is (2N - 3) square: the rows of unobserved slots add ``sigma2`` eigenvalues to it.
+    HtH: jnp.ndarray  # (N, 6, 6) each clone's ``H_c^T H_c``
+    B: jnp.ndarray  # (3, 6N) ``H_f^T H_x``
+    F_inv: jnp.ndarray  # (3, 3) ``(H_f^T H_f)^-1``
+    vec: jnp.ndarray  # (6N,) projected information vector ``H0^T r0``
+    nis: jnp.ndarray  # () NIS of the projected residual
+    logdet: jnp.ndarray  # () log det S0
+
+
+def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2) -> NullSpaceTerms:
+    """`NullSpaceTerms` of one feature: the pieces of its projected information
+    ``H0^T H0 = H_x^T H_x - B^T F^-1 B`` (``F = H_f^T H_f``, ``B = H_f^T H_x``), ``H0^T r0``,
+    the NIS and log det S0.
+
+    The projector on the left null space of ``H_f`` is ``Pi = I - U H_f^T = V V^T`` with
+    ``U = H_f F^-1``. The gate uses ``S = Pi H_x P H_x^T Pi + s^2 I`` (2N square), whose
+    inverse is ``V S0^-1 V^T + (I - Pi) / s^2``: hence ``(Pi r)^T S^-1 (Pi r) = r0^T S0^-1
+    r0`` and ``log det S = log det S0 + 3 log s^2``. ``Pi X Pi`` is formed as the rank-3
+    corrections of ``X = H_x P H_x^T``, not as two (2N)^3 products. S0 is (2N - 3) square:
+    the rows of unobserved slots add ``sigma2`` eigenvalues to it.
     """
     N = blocks.r.shape[0]
     H_f = blocks.H_f.reshape(2 * N, 3)
@@ -170,18 +186,28 @@ def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2):
     F_inv = inv_spd(H_f.T @ H_f)
     # B = H_f^T H_x (3 x 6N): clone i's block is H_f[2i:2i+2]^T H_c[i]
     B = jnp.einsum("ika,ikb->aib", blocks.H_f, H_c).reshape(3, CLONE_DIM * N)
-    eye = jnp.eye(N)
-    HtH = jnp.einsum("ika,ikb,ij->iajb", H_c, H_c, eye).reshape(CLONE_DIM * N, CLONE_DIM * N)
+    HtH = jnp.einsum("ika,ikb->iab", H_c, H_c)
     Htr = jnp.einsum("ika,ik->ia", H_c, blocks.r).reshape(CLONE_DIM * N)
-    info = HtH - B.T @ F_inv @ B
     vec = Htr - B.T @ (F_inv @ (H_f.T @ r))
-    # H_x P H_x^T from the 2x6 blocks
+    # X = H_x P H_x^T from the 2x6 blocks, then Pi X Pi = X - U Y^T - Y U^T + U (H_f^T Y) U^T
     P_blocks = P_cc.reshape(N, CLONE_DIM, N, CLONE_DIM)
-    HPH = jnp.einsum("iab,ibjc,jdc->iajd", H_c, P_blocks, H_c).reshape(2 * N, 2 * N)
-    Pi = jnp.eye(2 * N) - H_f @ F_inv @ H_f.T
-    S = Pi @ HPH @ Pi + sigma2 * jnp.eye(2 * N)
-    nis, logdet = spd_quadratic_logdet(0.5 * (S + S.T), Pi @ r)
-    return info, vec, nis, logdet - 3 * jnp.log(sigma2), F_inv, B
+    X = jnp.einsum("iab,ibjc,jdc->iajd", H_c, P_blocks, H_c).reshape(2 * N, 2 * N)
+    U = H_f @ F_inv
+    Y = X @ H_f
+    S = X - U @ Y.T - Y @ U.T + U @ (H_f.T @ Y) @ U.T + sigma2 * jnp.eye(2 * N)
+    nis, logdet = spd_quadratic_logdet(0.5 * (S + S.T), r - U @ (H_f.T @ r))
+    return NullSpaceTerms(HtH, B, F_inv, vec, nis, logdet - 3 * jnp.log(sigma2))
+
+
+def projected_information(terms: NullSpaceTerms, weight):
+    """``sum_k weight_k H0_k^T H0_k`` (6N x 6N) of features ``k`` (`NullSpaceTerms` with a
+    leading axis K; ``weight`` (K,)): the clones' diagonal blocks less one (6N x 3K) by
+    (3K x 6N) product of the ``B``."""
+    N = terms.HtH.shape[1]
+    diagonal = jnp.einsum("k,kiab,ij->iajb", weight, terms.HtH, jnp.eye(N)).reshape(
+        CLONE_DIM * N, CLONE_DIM * N)
+    G = jnp.einsum("kab,kbi->kai", terms.F_inv, terms.B)  # F^-1 B
+    return diagonal - jnp.einsum("k,kai,kaj->ij", weight, terms.B, G)
 
 
 def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
@@ -216,19 +242,20 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     sigma2 = (noise.pixel_noise / pixel_focal) ** 2
     window = clone_rows(c.valid.shape[0])
     P_cc = state.P[window, window]
-    info, vec, nis, logdet, F_inv, B = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(
-        blocks)
+    terms = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
+    nis = terms.nis
     dof = 2 * jnp.sum(obs, axis=1) - 3
     threshold = chi2_quantile_95(dof)
     accepted = usable & (nis < threshold)
     weight = jnp.where(usable, robust_weight(nis, threshold, fcfg.gate), 0.0) / sigma2
-    A_cc = jnp.einsum("k,kij->ij", weight, info)
-    b_c = jnp.einsum("k,ki->i", weight, vec)
+    A_cc = projected_information(terms, weight)
+    b_c = jnp.einsum("k,ki->i", weight, terms.vec)
     state, dx = _information_update(state, A_cc, b_c)
     # log det over the 2M - 3 observed dimensions: drop the unobserved slots' sigma2 eigenvalues
-    logdet = logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
-    gain = F_inv @ B
-    points = PointInit(p_f_n - gain @ dx[window], p_f_n, gain, sigma2 * F_inv, accepted)
+    logdet = terms.logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
+    gain = terms.F_inv @ terms.B
+    points = PointInit(p_f_n - gain @ dx[window], p_f_n, gain, sigma2 * terms.F_inv,
+                       accepted)
     nll = jnp.where(usable, robust_nll(nis, logdet, dof), 0.0)
     return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof,
                                nll), points
@@ -236,17 +263,23 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
 
 def _information_update(state: FilterState, A_cc, b_c):
     """Posterior of the clone-block information ``A_cc``, ``b_c`` and error feedback; returns
-    (state, the applied error estimate)."""
+    (state, the applied error estimate).
+
+    ``(I + P E A E^T)^-1 P`` (``E``: the window's columns) by the push-through identity:
+    with ``M = (I + A P_cc)^-1 A`` (one 6N-square solve, not one of the whole state),
+    ``P+ = P - P_xc M P_cx`` and ``dx = P_xc (b - M P_cc b)``."""
     P = state.P
-    n = P.shape[0]
     window = clone_rows(state.clones.valid.shape[0])
     P_xc = P[:, window]
-    G = jnp.eye(n).at[:, window].add(P_xc @ A_cc)
+    P_cc = P_xc[window]
+    m = P_cc.shape[0]
     # one solve for both right-hand sides: its LAPACK calls stay one chain (see `linalg`)
-    X = jnp.linalg.solve(G, jnp.concatenate([P, (P_xc @ b_c)[:, None]], axis=1))
-    P_new, dx = X[:, :n], X[:, n]
-    P_new = 0.5 * (P_new + P_new.T)
-    return apply_correction(state._replace(P=P_new), dx), dx
+    X = jnp.linalg.solve(jnp.eye(m) + A_cc @ P_cc,
+                         jnp.concatenate([A_cc, (A_cc @ (P_cc @ b_c))[:, None]], axis=1))
+    M, Mb = 0.5 * (X[:, :m] + X[:, :m].T), X[:, m]
+    P_new = P - P_xc @ M @ P_xc.T
+    dx = P_xc @ (b_c - Mb)
+    return apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), dx), dx
 
 
 def apply_correction(state: FilterState, dx) -> FilterState:

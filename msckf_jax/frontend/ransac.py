@@ -15,10 +15,13 @@ from msckf_jax.frontend.prediction import homogeneous, predict_normalized
 
 
 def epipolar_distance(t_c: np.ndarray, f_r: np.ndarray, f_c: np.ndarray) -> np.ndarray:
-    """Distance (M, N) of each ``f_c`` (N, 3) from the line ``t_c x f_r`` for hypotheses (M, 3)."""
-    lines = np.cross(t_c[:, None, :], f_r[None, :, :])
-    numerator = np.abs(np.einsum("mnk,nk->mn", lines, f_c))
-    return numerator / np.maximum(np.linalg.norm(lines[..., :2], axis=-1), 1e-12)
+    """Distance (M, N) of each ``f_c`` (N, 3) from the line ``t_c x f_r`` for hypotheses (M, 3):
+    ``|(t x f_r) . f_c| = |t . (f_r x f_c)|`` over the norm of the line's first two
+    components, ``(t_1 f_2 - t_2 f_1, t_2 f_0 - t_0 f_2)``."""
+    numerator = np.abs(t_c @ np.cross(f_r, f_c).T)
+    t0, t1, t2 = (t_c[:, i, None] for i in range(3))
+    f0, f1, f2 = f_r.T
+    return numerator / np.maximum(np.hypot(t1 * f2 - t2 * f1, t2 * f0 - t0 * f2), 1e-12)
 
 
 def two_point_ransac(

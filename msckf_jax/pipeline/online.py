@@ -5,6 +5,7 @@ filter's predicted rotation)."""
 import enum
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -59,6 +60,7 @@ class RunResult(NamedTuple):
     resets: int  # times the filter diverged and was reset
     imu_restarts: int  # times an IMU gap over imu.max_bridge_s restarted the filter
     wall_s: float  # s, wall time of the loop
+    waiting_s: float  # s of it the filter waited for ``observe`` (the frontend's thread)
 
 
 class Divergence(enum.Enum):
@@ -113,9 +115,12 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
 
     ``observe(k, nav) -> (ids, xy)``: the features of frame ``k``, given the latest estimate
     the host has read back (`NavState`, for the gyro drift of a rotation prediction). Frame
-    ``k + 1`` is observed while the device updates frame ``k`` (JAX dispatches asynchronously),
-    so a frontend's tracking overlaps the backend. ``progress(t, nav)`` is called once per
-    frame with its estimate;
+    ``k + 1`` is observed on a thread of its own while this one propagates and updates frame
+    ``k`` (OpenCV and XLA release the GIL; with its inputs ready, a frame's program ran
+    largely inside the dispatching call, 2-4 ms of 7, so JAX's asynchronous dispatch alone
+    left the two mostly in sequence), one frame at a time and in order, with the estimate of
+    frame ``k - 1``: the result does not depend on the timing.
+    ``progress(t, nav)`` is called once per frame with its estimate;
     ``warn(message)`` when the filter diverges and is reset (re-initialized at its last finite
     estimate with the initial covariance and an empty window), and at each IMU gap over
     ``imu.max_gap_s``: one up to ``imu.max_bridge_s`` is propagated across (the covariance
@@ -142,63 +147,62 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             state = step(state, chunk, noise)
         return state
 
-    ahead = None  # (k, features) of the frame observed during the previous update
-
     start = time.perf_counter()
-    for k in range(first, len(frame_t)):
-        t_frame = float(frame_t[k])
-        while gaps and gaps[0][0] < t_frame:
-            (t_gap, t_end), gaps = gaps[0], gaps[1:]
-            if t_end - t_gap <= config.imu.max_bridge_s:
-                warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s: propagated "
-                     "across it")
-                continue
-            warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s, over "
-                 f"imu.max_bridge_s = {config.imu.max_bridge_s} s: the filter restarts after it")
-            nav = jax.device_get(propagate(state, t_now, t_gap).nav)
-            state = filt.init(nav._replace(t=t_end), noise, state.calib)
-            plans, gated_streak = planner_for(config), 0
-            t_now, restarts = t_end, restarts + 1
-        if t_frame < t_now:
-            continue  # inside a gap the filter restarted after
-        if t_frame > imu.t[-1]:
-            warn(f"{len(frame_t) - k} frames after the last IMU sample (t = {imu.t[-1]:.3f} s) "
-                 "skipped")
-            break
-        state = propagate(state, t_now, t_frame)
-        t_now = t_frame
-        features = ahead[1] if ahead is not None and ahead[0] == k else observe(k, good_nav)
-        plan, stats = plans.plan(*features, imu_window(imu, t_frame, fcfg.zupt_window_s))
-        too_short += stats.too_short
-        over_capacity += stats.over_capacity
-        state, report = on_frame(state, plan, noise)
-        ahead = None
-        if k + 1 < len(frame_t) and frame_t[k + 1] <= imu.t[-1]:
-            ahead = (k + 1, observe(k + 1, good_nav))  # while the device updates frame k
-        (nav, P_core, points, calib_now), report = jax.device_get((output(state), report))
-        fused = report.used > 0 or report.slam_used > 0
-        gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
-        P_imu = P_core[:IMU_DIM, :IMU_DIM]
-        diverged = divergence(nav, P_imu, gated_streak, fcfg)
-        if diverged is not None:
-            resets += 1
-            good_nav = good_nav if diverged.kind.restart_from_previous_frame else nav
-            warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
-                 "reset")
-            state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
-            nav, P_core, _, calib_now = jax.device_get(output(state))
+    with ObserveAhead(observe) as frontend:
+        for k in range(first, len(frame_t)):
+            t_frame = float(frame_t[k])
+            while gaps and gaps[0][0] < t_frame:
+                (t_gap, t_end), gaps = gaps[0], gaps[1:]
+                if t_end - t_gap <= config.imu.max_bridge_s:
+                    warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s: propagated "
+                         "across it")
+                    continue
+                warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s, over "
+                     f"imu.max_bridge_s = {config.imu.max_bridge_s} s: the filter restarts "
+                     "after it")
+                nav = jax.device_get(propagate(state, t_now, t_gap).nav)
+                state = filt.init(nav._replace(t=t_end), noise, state.calib)
+                plans, gated_streak = planner_for(config), 0
+                t_now, restarts = t_end, restarts + 1
+            if t_frame < t_now:
+                continue  # inside a gap the filter restarted after
+            if t_frame > imu.t[-1]:
+                warn(f"{len(frame_t) - k} frames after the last IMU sample (t = {imu.t[-1]:.3f} s) "
+                     "skipped")
+                break
+            features = frontend(k, good_nav)
+            if k + 1 < len(frame_t) and frame_t[k + 1] <= imu.t[-1]:
+                frontend.submit(k + 1, good_nav)  # tracked while frame k updates
+            state = propagate(state, t_now, t_frame)
+            t_now = t_frame
+            plan, stats = plans.plan(*features, imu_window(imu, t_frame, fcfg.zupt_window_s))
+            too_short += stats.too_short
+            over_capacity += stats.over_capacity
+            state, report = on_frame(state, plan, noise)
+            (nav, P_core, points, calib_now), report = jax.device_get((output(state), report))
+            fused = report.used > 0 or report.slam_used > 0
+            gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
             P_imu = P_core[:IMU_DIM, :IMU_DIM]
-        good_nav = nav
-        out_t.append(t_frame)
-        out_p.append(nav.p_n)
-        out_q.append(nav.q_nb)
-        out_v.append(nav.v_n)
-        out_s.append(P_imu)
-        out_l.append(points)
-        reports.append(report)
-        calib.append((calib_now, calibration_sigma(P_core)))
-        if progress is not None:
-            progress(t_frame, nav)
+            diverged = divergence(nav, P_imu, gated_streak, fcfg)
+            if diverged is not None:
+                resets += 1
+                good_nav = good_nav if diverged.kind.restart_from_previous_frame else nav
+                warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
+                     "reset")
+                state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
+                nav, P_core, _, calib_now = jax.device_get(output(state))
+                P_imu = P_core[:IMU_DIM, :IMU_DIM]
+            good_nav = nav
+            out_t.append(t_frame)
+            out_p.append(nav.p_n)
+            out_q.append(nav.q_nb)
+            out_v.append(nav.v_n)
+            out_s.append(P_imu)
+            out_l.append(points)
+            reports.append(report)
+            calib.append((calib_now, calibration_sigma(P_core)))
+            if progress is not None:
+                progress(t_frame, nav)
     wall = time.perf_counter() - start
     stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
     cal = (Calibration(*(np.asarray(x) for x in zip(*(c for c, _ in calib)))) if calib else
@@ -206,7 +210,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     return RunResult(np.asarray(out_t), np.asarray(out_p), np.asarray(out_q), np.asarray(out_v),
                      np.asarray(out_s), np.asarray(out_l).reshape(len(out_t), -1, 3), stacked,
                      cal, np.asarray([s for _, s in calib]).reshape(-1, 7),
-                     too_short, over_capacity, resets, restarts, wall)
+                     too_short, over_capacity, resets, restarts, wall, frontend.waiting_s)
 
 
 @jax.jit
@@ -217,6 +221,37 @@ def frame_output(state: FilterState):
     points = (landmark_positions(state) if state.landmarks.valid.shape[0]
               else jnp.zeros((0, 3)))
     return state.nav, state.P[:CORE_DIM, :CORE_DIM], points, state.calib
+
+
+class ObserveAhead:
+    """``observe(k, nav)`` one frame ahead on a thread of its own: ``submit(k, nav)`` starts
+    frame ``k``; calling it returns frame ``k``'s features, the submitted ones when they are
+    frame ``k``'s (a submitted frame the caller skipped is finished first: ``observe`` runs one
+    call at a time, in order). ``waiting_s``: the time spent waiting for the thread. Leaving
+    the ``with`` block waits for it."""
+
+    def __init__(self, observe):
+        self.observe, self.waiting_s = observe, 0.0
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="msckf-jax-frontend")
+        self.pending = None  # (k, future)
+
+    def submit(self, k: int, nav: NavState) -> None:
+        self.pending = (k, self.pool.submit(self.observe, k, nav))
+
+    def __call__(self, k: int, nav: NavState):
+        if self.pending is None:
+            return self.observe(k, nav)
+        (k_pending, future), self.pending = self.pending, None
+        start = time.perf_counter()
+        features = future.result()
+        self.waiting_s += time.perf_counter() - start
+        return features if k_pending == k else self.observe(k, nav)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.pool.shutdown(wait=True)
 
 
 def warn_stderr(message: str) -> None:

@@ -224,15 +224,13 @@ def run_dataset(dataset, config_path=None, gt_path=None, init=None, out_dir="out
                     f"frames), first after t = {frame_t[np.argmax(gaps)]:.3f} s; the filter "
                     "propagates across them")
     frontend = OnlineFrontend(sequence, config, imu)
-    start = time.perf_counter()
     with opencv_threads(1):  # the filter's programs run on the other core meanwhile
         run = execute(config, sequence.source, imu, frame_t, frontend, gt,
                       gt_path or sequence.source, init, out_dir, show_progress)
-    total = time.perf_counter() - start
-    run.metrics["seconds"] = {
+    run.metrics["seconds"] = {  # the frontend's thread reads and tracks while the filter runs
         "reading": round(frontend.seconds["read"], 3),
         "frontend": round(frontend.seconds["frontend"], 3),
-        "backend": round(total - frontend.seconds["read"] - frontend.seconds["frontend"], 3),
+        "backend": round(run.result.wall_s - run.result.waiting_s, 3),
     }
     run.metrics["featureless_frames"] = frontend.featureless_frames
     run.metrics["peak_memory_mb"] = round(peak_memory_mb(), 1)

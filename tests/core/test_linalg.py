@@ -1,11 +1,12 @@
 """Closed-form small solves and the projector form of the null-space terms against LAPACK."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from msckf_jax.core.linalg import inv_logdet_spd, inv_spd, spd_quadratic_logdet
-from msckf_jax.core.update import FeatureBlocks, _null_space_terms
+from msckf_jax.core.update import FeatureBlocks, _null_space_terms, projected_information
 from tests.helpers import null_space_rows
 
 
@@ -64,7 +65,9 @@ def test_null_space_terms_equal_the_qr_construction(spread):
     B = rng.normal(size=(6 * N, 6 * N))
     P_cc = 1e-4 * B @ B.T / N
     sigma2 = (1.5 / 458.0) ** 2
-    got = jax.jit(_null_space_terms)(blocks, P_cc, sigma2)
+    terms = jax.jit(_null_space_terms)(blocks, P_cc, sigma2)
+    info = projected_information(jax.tree.map(lambda x: x[None], terms), jnp.ones(1))
+    got = info, terms.vec, terms.nis, terms.logdet
     ref = qr_terms(blocks, P_cc, sigma2)
     tol = 1e-14 / spread**2
     for name, a, b in zip(("info", "vec", "nis", "logdet"), got, ref):

@@ -4,6 +4,7 @@ update with the Joseph form."""
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -26,6 +27,7 @@ from msckf_jax.core.update import (
     chi2_quantile_95,
     feature_blocks,
     msckf_update,
+    projected_information,
     zero_motion_jacobian,
     zero_motion_residual,
     zero_velocity_jacobian,
@@ -99,9 +101,10 @@ def test_information_update_equals_stacked_qr_kalman_joseph(config):
         obs = jnp.asarray(rng.random(N) < 0.8).at[:3].set(True)
         blocks.append(feature_blocks(p_f, jnp.asarray(xy), obs, c.q_nc, c.p_nc))
     P_cc = state.P[CORE_DIM:, CORE_DIM:]
-    terms = [_null_space_terms(b, P_cc, sigma2) for b in blocks]
-    A_cc = sum(t[0] for t in terms) / sigma2
-    b_c = sum(t[1] for t in terms) / sigma2
+    terms = jax.tree.map(lambda *x: jnp.stack(x), *[_null_space_terms(b, P_cc, sigma2)
+                                                    for b in blocks])
+    A_cc = projected_information(terms, jnp.full(len(blocks), 1 / sigma2))
+    b_c = jnp.sum(terms.vec, axis=0) / sigma2
     got, _ = _information_update(state, A_cc, b_c)
     # textbook: stack the projected rows over the full state, QR-compress, Kalman, Joseph
     rows = [null_space_rows(b) for b in blocks]

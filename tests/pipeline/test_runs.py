@@ -1,11 +1,15 @@
-"""Run bookkeeping: progress reporting that does not flood a log, the peak memory."""
+"""Run bookkeeping: progress reporting that does not flood a log, the peak memory, the
+frontend observed ahead on its own thread."""
 
 import io
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from msckf_jax.errors import InputError
+from msckf_jax.pipeline.online import ObserveAhead
 from msckf_jax.pipeline.runs import LogProgress, peak_memory_mb, progress_bar
 
 
@@ -47,3 +51,32 @@ def test_peak_memory_covers_what_this_process_held():
     assert held > before + 290
     del block
     assert peak_memory_mb() >= held - 1
+
+
+def test_frames_observed_ahead_come_back_in_order_one_call_at_a_time():
+    """`ObserveAhead` serves a submitted frame once, finishes a submitted frame the filter
+    skipped before observing the next (the frontend is sequential), never runs two calls at
+    once, and raises a frontend's error where its frame is asked for."""
+    calls, running = [], []
+
+    def observe(k, nav):
+        running.append(k)
+        assert len(running) == 1, "two observe calls at once"
+        time.sleep(0.01)
+        calls.append((k, nav))
+        running.pop()
+        if k == 9:
+            raise InputError("frame 9 is black")
+        return k
+
+    with ObserveAhead(observe) as frontend:
+        assert frontend(0, "nav0") == 0
+        frontend.submit(1, "nav0")
+        assert frontend(1, "nav1") == 1  # the submitted call, with the estimate it was given
+        frontend.submit(2, "nav1")
+        assert frontend(3, "nav2") == 3  # frame 2 skipped: finished first, then frame 3
+        frontend.submit(9, "nav3")
+        with pytest.raises(InputError, match="black"):
+            frontend(9, "nav4")
+    assert calls == [(0, "nav0"), (1, "nav0"), (2, "nav1"), (3, "nav2"), (9, "nav3")]
+    assert frontend.waiting_s > 0
