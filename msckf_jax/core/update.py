@@ -163,6 +163,7 @@ class NullSpaceTerms(NamedTuple):
     HtH: jnp.ndarray  # (N, 6, 6) each clone's ``H_c^T H_c``
     B: jnp.ndarray  # (3, 6N) ``H_f^T H_x``
     F_inv: jnp.ndarray  # (3, 3) ``(H_f^T H_f)^-1``
+    gain: jnp.ndarray  # (3, 6N) ``F^-1 B``: d point error / d clone errors
     vec: jnp.ndarray  # (6N,) projected information vector ``H0^T r0``
     nis: jnp.ndarray  # () NIS of the projected residual
     logdet: jnp.ndarray  # () log det S0
@@ -188,7 +189,8 @@ def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2) -> NullSpaceTerms:
     B = jnp.einsum("ika,ikb->aib", blocks.H_f, H_c).reshape(3, CLONE_DIM * N)
     HtH = jnp.einsum("ika,ikb->iab", H_c, H_c)
     Htr = jnp.einsum("ika,ik->ia", H_c, blocks.r).reshape(CLONE_DIM * N)
-    vec = Htr - B.T @ (F_inv @ (H_f.T @ r))
+    gain = F_inv @ B
+    vec = Htr - gain.T @ (H_f.T @ r)
     # X = H_x P H_x^T from the 2x6 blocks, then Pi X Pi = X - U Y^T - Y U^T + U (H_f^T Y) U^T
     P_blocks = P_cc.reshape(N, CLONE_DIM, N, CLONE_DIM)
     X = jnp.einsum("iab,ibjc,jdc->iajd", H_c, P_blocks, H_c).reshape(2 * N, 2 * N)
@@ -196,18 +198,17 @@ def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2) -> NullSpaceTerms:
     Y = X @ H_f
     S = X - U @ Y.T - Y @ U.T + U @ (H_f.T @ Y) @ U.T + sigma2 * jnp.eye(2 * N)
     nis, logdet = spd_quadratic_logdet(0.5 * (S + S.T), r - U @ (H_f.T @ r))
-    return NullSpaceTerms(HtH, B, F_inv, vec, nis, logdet - 3 * jnp.log(sigma2))
+    return NullSpaceTerms(HtH, B, F_inv, gain, vec, nis, logdet - 3 * jnp.log(sigma2))
 
 
 def projected_information(terms: NullSpaceTerms, weight):
     """``sum_k weight_k H0_k^T H0_k`` (6N x 6N) of features ``k`` (`NullSpaceTerms` with a
     leading axis K; ``weight`` (K,)): the clones' diagonal blocks less one (6N x 3K) by
-    (3K x 6N) product of the ``B``."""
+    (3K x 6N) product of the ``B`` and the gains."""
     N = terms.HtH.shape[1]
     diagonal = jnp.einsum("k,kiab,ij->iajb", weight, terms.HtH, jnp.eye(N)).reshape(
         CLONE_DIM * N, CLONE_DIM * N)
-    G = jnp.einsum("kab,kbi->kai", terms.F_inv, terms.B)  # F^-1 B
-    return diagonal - jnp.einsum("k,kai,kaj->ij", weight, terms.B, G)
+    return diagonal - jnp.einsum("k,kai,kaj->ij", weight, terms.B, terms.gain)
 
 
 def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
@@ -253,9 +254,8 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     state, dx = _information_update(state, A_cc, b_c)
     # log det over the 2M - 3 observed dimensions: drop the unobserved slots' sigma2 eigenvalues
     logdet = terms.logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
-    gain = terms.F_inv @ terms.B
-    points = PointInit(p_f_n - gain @ dx[window], p_f_n, gain, sigma2 * terms.F_inv,
-                       accepted)
+    points = PointInit(p_f_n - terms.gain @ dx[window], p_f_n, terms.gain,
+                       sigma2 * terms.F_inv, accepted)
     nll = jnp.where(usable, robust_nll(nis, logdet, dof), 0.0)
     return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof,
                                nll), points
