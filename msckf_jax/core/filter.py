@@ -111,10 +111,9 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
         state = record_observations(state, plan.slot, plan.xy, plan.seen)
         if L > 0:
             sigma2 = (noise.pixel_noise / focal) ** 2
-            state, used, nis, nll = slam.update(state, plan.slot, plan.landmark_xy,
-                                                plan.landmark_seen, sigma2, fcfg.fej)
+            state, used, nis = slam.update(state, plan.slot, plan.landmark_xy,
+                                           plan.landmark_seen, sigma2, fcfg.fej)
             report = report._replace(slam_used=jnp.sum(used), slam_nis=nis,
-                                     nll=report.nll + nll,
                                      landmarks=jnp.sum(state.landmarks.valid))
         return state, report
 

@@ -44,7 +44,6 @@ from msckf_jax.core.update import (
     chi2_quantile_95,
     project,
     projection_jacobian,
-    robust_nll,
 )
 
 
@@ -260,8 +259,7 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
     the 95 % chi-square (2 dof) quantile alone, always hard: a landmark stays in the state, so
     a down-weighted outlier (``filter.gate: huber``) would pull at it frame after frame (on
     the real V1_01 tracks the replay diverged). Returns (state, used (L,) bool, the NIS of the
-    fused observations together, and the summed `robust_nll` of every seen landmark's own
-    innovation, gated or not)."""
+    fused observations together)."""
     c, lm = state.clones, state.landmarks
     N, L = c.valid.shape[0], lm.valid.shape[0]
     active = lm.valid & seen
@@ -295,11 +293,10 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
          + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_A], blocks.H_A)
          + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_l], blocks.H_lam))  # (L, 2, L, 2)
     S_own = jnp.einsum("lklj->lkj", S) + sigma2 * jnp.eye(2)
-    S_own_inv, logdet_own = jax.vmap(inv_logdet_spd)(S_own)
+    S_own_inv, _ = jax.vmap(inv_logdet_spd)(S_own)
     nis = jnp.einsum("lk,lkj,lj->l", blocks.r, S_own_inv, blocks.r)
     threshold = chi2_quantile_95(2)
     used = active & (nis < threshold)
-    nll = jnp.sum(jnp.where(active, robust_nll(nis, logdet_own, 2), 0.0))
 
     def fuse(state):
         w = used.astype(P.dtype)
@@ -317,4 +314,4 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
 
     state, nis_joint = jax.lax.cond(jnp.any(used), fuse,
                                     lambda s: (s, jnp.zeros((), P.dtype)), state)
-    return state, used, nis_joint, nll
+    return state, used, nis_joint

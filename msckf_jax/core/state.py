@@ -145,8 +145,9 @@ class FrameReport(NamedTuple):
     slam_used: jnp.ndarray  # () landmark observations inside the gate (2 dof each)
     slam_nis: jnp.ndarray  # () NIS of the fused observations (jointly, as fused)
     nll: jnp.ndarray  # () nats, summed `robust_nll` over a support that no gate decides:
-    #   every triangulated feature, every seen landmark, the zero-velocity pseudo-measurement
-    #   of a frame the host found still (normalized image units)
+    #   every triangulated feature and the zero-velocity pseudo-measurement of a frame the
+    #   host found still (normalized image units); not the landmarks' re-observations (see
+    #   `msckf_jax.pipeline.tuning`)
     landmarks: jnp.ndarray  # () landmarks in the state after the frame
 
 

@@ -8,10 +8,19 @@ propagation, triangulation, projection and update:
   orientation error (rad^2, ``4 (1 - <q, q_gt>^2)``, the squared angle to second order);
 * self-supervised, `nll_loss`: negative log-likelihood per frame (nats) of the innovations
   over a support that no gate decides (the same features whatever the parameters, so losses
-  compare across steps): every triangulated MSCKF feature (its projected innovation), every
-  seen landmark, the zero-velocity pseudo-measurement of every frame the host found still;
+  compare across steps): every triangulated MSCKF feature (its projected innovation, each
+  track once), the zero-velocity pseudo-measurement of every frame the host found still;
   each ``0.5 (huber_cost(NIS) + log det S + dof log 2 pi)`` (`msckf_jax.core.update`), so a
-  gated outlier costs in proportion to its norm and still has a gradient.
+  gated outlier costs in proportion to its norm and still has a gradient. Not the
+  landmarks' frame-by-frame re-observations: a KLT track's error is not white over time, and
+  on the real V1_01 tracks their innovations grew with the landmark's age (gated: 3 % of the
+  first two observations, 24 % after 40 frames; 99th percentile NIS 2.6e4). Counted, they
+  added +40 nats per frame at the datasheet noise, -24 at the IMU noise 10x and -54 at 100x
+  (the rest: -49.4, -49.8, -48.0), driving the NLL to ever larger IMU noise (its minimum at
+  about 100x, ATE 19x the datasheet's); `tune` from every value 10x ended at 8.8x the
+  datasheet's ATE, from 0.1x at 33x. Without them: 2.8x and 1.8x. Either
+  way the NLL's minimum on real tracks is not the ATE's: from the datasheet's values `tune`
+  ends at 4.5x without them (at 2.4x with them), at about half the datasheet's pixel noise.
 
 The replay a loss differentiates runs the configuration with ``filter.gate: huber``
 (`differentiable`): a feature beyond the 95 % quantile is down-weighted, not dropped, so the

@@ -15,7 +15,7 @@ from msckf_jax.core.augment import first_estimates
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot
 from msckf_jax.core.state import CLONE_DIM, CORE_DIM, clone_index
 from msckf_jax.core.triangulate import OK, triangulate
-from msckf_jax.core.update import chi2_quantile_95, feature_blocks, msckf_update
+from msckf_jax.core.update import feature_blocks, msckf_update
 from tests.helpers import assert_jacobian, window_state
 
 FOCAL = 458.0
@@ -253,7 +253,7 @@ def test_landmark_update_equals_kalman_and_gates_an_outlier(config):
     z = p_c[:2] / p_c[2] + 0.5 / FOCAL
     sigma2 = (1.0 / FOCAL) ** 2
     xy, seen = jnp.zeros((L, 2)).at[0].set(z), jnp.array([True, True])  # slot 1 is empty
-    out, used, nis, nll = slam.update(state, slot, xy, seen, sigma2, fej=False)
+    out, used, nis = slam.update(state, slot, xy, seen, sigma2, fej=False)
     assert np.array_equal(np.asarray(used), [True, False]) and float(nis) > 0
     b = slam.landmark_blocks(z, lam, c.q_nc[1], c.p_nc[1], c.q_nc[slot], c.p_nc[slot])
     n = state.P.shape[0]
@@ -262,25 +262,14 @@ def test_landmark_update_equals_kalman_and_gates_an_outlier(config):
     assert np.abs(np.asarray(out.P) - P_ref).max() < 1e-10 * np.abs(P_ref).max()
     r = np.asarray(b.r)
     assert abs(float(nis) - r @ np.linalg.solve(S, r)) < 1e-9
-    # the Gaussian negative log-likelihood of the innovation (inside the gate: no Huber tail)
-    expected_nll = 0.5 * (r @ np.linalg.solve(S, r) + np.linalg.slogdet(S)[1]
-                          + 2 * np.log(2 * np.pi))
-    assert abs(float(nll) - expected_nll) < 1e-9
     lam_ref = np.asarray(lam) - (K @ r)[n - 3 * L:n - 3 * L + 3]
     assert np.abs(np.asarray(out.landmarks.lam[0]) - lam_ref).max() < 1e-12
     # 50 px off: gated, nothing changes
     far = xy.at[0].add(50.0 / FOCAL)
-    out, used, nis, nll = slam.update(state, slot, far, seen, sigma2, fej=False)
+    out, used, nis = slam.update(state, slot, far, seen, sigma2, fej=False)
     assert not np.any(np.asarray(used)) and float(nis) == 0.0
     assert np.abs(np.asarray(out.P) - P).max() < 1e-18 and np.array_equal(out.landmarks.lam,
                                                                           state.landmarks.lam)
-    # its likelihood still counts, with Huber's linear tail
-    b = slam.landmark_blocks(far[0], lam, c.q_nc[1], c.p_nc[1], c.q_nc[slot], c.p_nc[slot])
-    own = np.asarray(b.r) @ np.linalg.solve(S, np.asarray(b.r))
-    threshold = float(chi2_quantile_95(2))
-    assert own > 10 * threshold
-    tail = 2 * np.sqrt(threshold * own) - threshold
-    assert abs(float(nll) - 0.5 * (tail + np.linalg.slogdet(S)[1] + 2 * np.log(2 * np.pi))) < 1e-9
 
 
 def test_drop_removes_the_rows(config):

@@ -146,6 +146,19 @@ def test_nll_counts_gated_features(real_part, losses, config):
     assert float(grad.pixel_noise) < 0  # larger pixel noise lowers it
 
 
+def test_nll_leaves_out_the_landmarks_re_observations(real_part, config):
+    """The NLL counts each track once: a frame whose only measurements are landmark
+    re-observations (no triangulated feature, not a frame the host found still) adds nothing
+    to it, however many landmark observations it fused."""
+    reports = replay(config.noise, real_part.padded, real_part.nav0, config).reports
+    only_landmarks = ((np.asarray(reports.dof_all) == 0) & ~np.asarray(real_part.padded.plan.still)
+                      & (np.asarray(reports.slam_used) > 0))
+    print(f"\n{int(only_landmarks.sum())} of {len(only_landmarks)} frames fused landmarks alone")
+    assert only_landmarks.sum() >= 10
+    assert np.all(np.asarray(reports.nll)[only_landmarks] == 0.0)
+    assert np.all(np.asarray(reports.nll)[np.asarray(reports.dof_all) > 0] != 0.0)
+
+
 def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, tmp_path,
                                                           capsys):
     """``msckf-jax tune`` on 3 s of real tracks (take-off) cut into 1 s segments, the last held
