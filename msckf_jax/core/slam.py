@@ -27,7 +27,7 @@ import jax.numpy as jnp
 
 from msckf_jax.core.augment import first_estimates
 from msckf_jax.core.geometry import quat_to_rot, skew
-from msckf_jax.core.linalg import inv_logdet_spd
+from msckf_jax.core.linalg import inv_spd
 from msckf_jax.core.state import (
     CLONE_DIM,
     CORE_DIM,
@@ -293,7 +293,7 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
          + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_A], blocks.H_A)
          + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_l], blocks.H_lam))  # (L, 2, L, 2)
     S_own = jnp.einsum("lklj->lkj", S) + sigma2 * jnp.eye(2)
-    S_own_inv, _ = jax.vmap(inv_logdet_spd)(S_own)
+    S_own_inv = jax.vmap(inv_spd)(S_own)
     nis = jnp.einsum("lk,lkj,lj->l", blocks.r, S_own_inv, blocks.r)
     threshold = chi2_quantile_95(2)
     used = active & (nis < threshold)
