@@ -7,8 +7,15 @@ nor rosbags, evo or matplotlib. The packages, and which way their imports run:
 """
 
 import importlib
+import os
 
-import jax
+# OpenBLAS on one thread unless the user says otherwise: XLA's CPU factorizations call
+# scipy's OpenBLAS (loaded on their first use, so this reaches it), and at the filter's sizes
+# its worker thread only spins, on the core the frontend needs (measured on a 2-core CPU:
+# a whole 60 s run took 40 % less CPU and 22 % less wall time).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

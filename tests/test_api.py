@@ -1,10 +1,13 @@
 """The public API and the layering a user relies on."""
 
 import json
+import os
 import re
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 import msckf_jax
 
@@ -37,3 +40,37 @@ def test_notebooks_use_the_public_api_not_the_command_line_or_pipeline_modules()
                              code, flags=re.M)
         for module in (a or b for a, b in modules):
             assert not module.startswith(("msckf_jax.cli", "msckf_jax.pipeline")), (path, module)
+
+
+_OPENBLAS_THREADS = """
+import ctypes, msckf_jax, jax.numpy as jnp
+jnp.linalg.cholesky(jnp.eye(64)).block_until_ready()  # XLA's factorization loads scipy's
+paths = sorted({l.split()[-1] for l in open("/proc/self/maps") if "openblas" in l})
+counts = []
+for path in paths:
+    lib = ctypes.CDLL(path)
+    name = next(n for n in ("scipy_openblas_get_num_threads", "openblas_get_num_threads",
+                            "scipy_openblas_get_num_threads64_") if hasattr(lib, n))
+    counts.append(getattr(lib, name)())
+print(counts)
+"""
+
+
+def _openblas_threads(env_value: str | None) -> list[int]:
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if env_value is not None:
+        env["OPENBLAS_NUM_THREADS"] = env_value
+    out = subprocess.run([sys.executable, "-c", _OPENBLAS_THREADS], capture_output=True,
+                         text=True, check=True, env=env)
+    return json.loads(out.stdout)
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux /proc")
+def test_openblas_runs_on_one_thread_unless_the_user_sets_it():
+    """Importing msckf_jax puts the OpenBLAS that XLA's factorizations call (scipy's, loaded
+    on first use) and numpy's on one thread, whose idle worker would otherwise spin on a core;
+    a user's own OPENBLAS_NUM_THREADS is kept."""
+    default = _openblas_threads(None)
+    assert len(default) >= 1 and default == [1] * len(default)
+    if (os.cpu_count() or 1) >= 2:
+        assert _openblas_threads("2") == [2] * len(default)
