@@ -37,13 +37,20 @@ def shadowed(uv: np.ndarray, radius_px: float, *keys: np.ndarray) -> np.ndarray:
     return ((du * du + dv * dv < radius_px**2) & (rank[None, :] < rank[:, None])).any(axis=1)
 
 
-def fast_keypoints(image: np.ndarray, threshold: int, mask: np.ndarray):
-    """FAST corners (with non-maximum suppression) where ``mask`` is nonzero: (K, 2) px, (K,)."""
+def fast_keypoints(image: np.ndarray, threshold: int):
+    """FAST corners (with non-maximum suppression) over the whole image: (K, 2) px on integer
+    pixels, in scan order, and their responses (K,)."""
     detector = cv2.FastFeatureDetector_create(threshold=threshold, nonmaxSuppression=True)
-    keypoints = detector.detect(image, mask)
+    keypoints = detector.detect(image)
     uv = np.asarray(cv2.KeyPoint_convert(keypoints), dtype=np.float32).reshape(-1, 2)
     response = np.array([k.response for k in keypoints], dtype=np.float32)
     return uv, response
+
+
+def in_mask(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Mask (K,) of the integer pixels ``uv`` (K, 2) where ``mask`` (H, W) is nonzero: the
+    corners FAST itself keeps when given ``mask`` (it detects, then drops the others)."""
+    return mask[uv[:, 1].astype(np.int64), uv[:, 0].astype(np.int64)] > 0
 
 
 def free_mask(shape_hw, uv_existing, spacing_px: int, border_px: int, blocked_cell) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 One frame: S1 image preparation (optional CLAHE) for the pyramidal KLT, which builds its image
 pyramids inside ``cv2.calcOpticalFlowPyrLK`` (OpenCV's Python binding does not accept the
-pyramids of ``cv2.buildOpticalFlowPyramid``); S3.3 predicted pixels from the
+pyramids of ``cv2.buildOpticalFlowPyramid``), and FAST over the whole image (`prepare_image`:
+it needs no tracks, so it can run ahead of them); S3.3 predicted pixels from the
 gyro rotation ``R_cp`` (and translation, with depths); S3.4 pyramidal KLT from the predictions
 with a forward-backward check; S3.5 two-point RANSAC with ``R_cp``; S5 pruning of crowded grid
 cells (oldest, then strongest, tracks kept); S2/S4 FAST on a grid, away from existing tracks.
@@ -61,6 +62,14 @@ class TrackerState(NamedTuple):
     next_id: int  # id of the next new feature
 
 
+class PreparedImage(NamedTuple):
+    """An image ready to track (S1) with the FAST corners of all of it (S2)."""
+
+    image: np.ndarray  # (H, W) uint8, after preparation
+    corners_uv: np.ndarray  # (K, 2) float32 px, integer pixels in scan order
+    corners_response: np.ndarray  # (K,) float32
+
+
 class FrameTracks(NamedTuple):
     """The tracker's output for one frame."""
 
@@ -92,12 +101,22 @@ def _stage(timings: dict | None, name: str):
         timings[name] = timings.get(name, 0.0) + time.perf_counter() - start
 
 
-def _prepare(config: TrackerConfig, image: np.ndarray) -> np.ndarray:
-    """S1: the image the pyramids are built from (CLAHE-equalized when configured)."""
-    if not config.use_clahe:
-        return image
-    tiles = (config.clahe_tiles, config.clahe_tiles)
-    return cv2.createCLAHE(config.clahe_clip, tiles).apply(image)
+def prepare_image(config: TrackerConfig, image: np.ndarray,
+                  timings: dict | None = None) -> PreparedImage:
+    """S1 (CLAHE when configured) and FAST over the whole prepared image: the part of a frame's
+    work that needs no tracks (the online frontend runs it on its reader thread, ahead of the
+    tracking). The detection keeps the corners its mask allows, exactly those FAST finds when
+    given that mask."""
+    with _stage(timings, "pyramid"):
+        if config.use_clahe:
+            tiles = (config.clahe_tiles, config.clahe_tiles)
+            image = cv2.createCLAHE(config.clahe_clip, tiles).apply(image)
+    with _stage(timings, "detect"):
+        return PreparedImage(image, *features.fast_keypoints(image, config.fast_threshold))
+
+
+def _prepared(config, image, timings) -> PreparedImage:
+    return image if isinstance(image, PreparedImage) else prepare_image(config, image, timings)
 
 
 def klt_forward_backward(config: TrackerConfig, image_from, image_to, uv_from, uv_guess):
@@ -173,7 +192,8 @@ def _prune(config: TrackerConfig, cam: Camera, state: TrackerState) -> TrackerSt
                                                       state.ages, state.response))
 
 
-def _detect(config: TrackerConfig, cam: Camera, state: TrackerState, image) -> TrackerState:
+def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
+            prepared: PreparedImage) -> TrackerState:
     """S2/S4: FAST corners away from existing tracks, filling each cell up to its limit."""
     room = config.max_features - len(state.ids)
     if room <= 0:
@@ -183,9 +203,10 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState, image) -> T
     taken = np.bincount(features.cell_index(state.uv, cell_px, cols), minlength=n_cells)
     free = np.maximum(config.max_per_cell - taken, 0)
     d = config.min_distance_px
-    mask = features.free_mask(image.shape, state.uv, d, config.border_px,
+    mask = features.free_mask(prepared.image.shape, state.uv, d, config.border_px,
                               lambda uv: free[features.cell_index(uv, cell_px, cols)] == 0)
-    uv, response = features.fast_keypoints(image, config.fast_threshold, mask)
+    keep = features.in_mask(prepared.corners_uv, mask)
+    uv, response = prepared.corners_uv[keep], prepared.corners_response[keep]
     fine = features.cell_index(uv, (d, d), -(-cam.resolution[0] // d))
     keep = features.keep_best_per_cell(fine, 1, response)
     uv, response = uv[keep], response[keep]
@@ -210,15 +231,16 @@ def _output(state: TrackerState) -> FrameTracks:
     return FrameTracks(state.ids, state.uv.astype(np.float64), state.xy_n, state.ages)
 
 
-def initial_state(config: TrackerConfig, cam: Camera, image: np.ndarray,
+def initial_state(config: TrackerConfig, cam: Camera, image: np.ndarray | PreparedImage,
                   timings: dict | None = None) -> tuple[TrackerState, FrameTracks]:
-    """Tracker state and output for the first image (uint8 grey): detection only."""
-    with _stage(timings, "pyramid"):
-        image = _prepare(config, image)
-    empty = TrackerState(image, np.zeros(0, dtype=np.int64), np.zeros((0, 2), np.float32),
-                         np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), 0)
+    """Tracker state and output for the first image (uint8 grey, or `prepare_image` of it):
+    detection only."""
+    prepared = _prepared(config, image, timings)
+    empty = TrackerState(prepared.image, np.zeros(0, dtype=np.int64),
+                         np.zeros((0, 2), np.float32), np.zeros((0, 2)),
+                         np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), 0)
     with _stage(timings, "detect"):
-        state = _detect(config, cam, empty, image)
+        state = _detect(config, cam, empty, prepared)
     return state, _output(state)
 
 
@@ -226,13 +248,14 @@ def track_frame(
     config: TrackerConfig,
     cam: Camera,
     state: TrackerState,
-    image: np.ndarray,
+    image: np.ndarray | PreparedImage,
     R_cp: np.ndarray | None = None,
     p_cp: np.ndarray | None = None,
     depth_p: np.ndarray | None = None,
     timings: dict | None = None,
 ) -> tuple[TrackerState, FrameTracks]:
-    """Track the previous frame's features into ``image`` (uint8 grey) and detect new ones.
+    """Track the previous frame's features into ``image`` (uint8 grey, or `prepare_image` of
+    it) and detect new ones.
 
     ``R_cp`` (3, 3): previous to current camera rotation, for the prediction and the RANSAC
     (identity when None, which suits a camera that barely rotates); ``p_cp`` (3,) m:
@@ -241,9 +264,9 @@ def track_frame(
     accumulates seconds per stage: pyramid, track, ransac, detect.
     """
     R_cp = np.eye(3) if R_cp is None else np.asarray(R_cp, dtype=np.float64)
-    with _stage(timings, "pyramid"):
-        image = _prepare(config, image)
-    state = _track(config, cam, state, image, R_cp, p_cp, depth_p, timings)
+    prepared = _prepared(config, image, timings)
+    state = _track(config, cam, state, prepared.image, R_cp, p_cp, depth_p, timings)
     with _stage(timings, "detect"):
-        state = _detect(config, cam, _prune(config, cam, state._replace(image=image)), image)
+        state = _detect(config, cam, _prune(config, cam, state._replace(image=prepared.image)),
+                        prepared)
     return state, _output(state)

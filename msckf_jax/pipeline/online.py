@@ -30,7 +30,13 @@ from msckf_jax.datasets.sequence import ImuSamples, Sequence, prefetched
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
 from msckf_jax.frontend.prediction import camera_rotation, gyro_rotation_b
-from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
+from msckf_jax.frontend.tracker import (
+    PreparedImage,
+    TrackerConfig,
+    initial_state,
+    prepare_image,
+    track_frame,
+)
 from msckf_jax.pipeline.compilation import stored
 from msckf_jax.pipeline.planning import (
     frame_chunks,
@@ -279,17 +285,19 @@ class Lookahead:
 
 
 class OnlineFrontend:
-    """``observe(k, nav)`` for `run_frames` over a `Sequence`'s images, read ahead on a thread
-    (`prefetched`; ``seconds["read"]`` is the time spent waiting for them), each tracked with
+    """``observe(k, nav)`` for `run_frames` over a `Sequence`'s images, read, decoded and
+    prepared (`prepare_image`: its FAST corners) ahead on a thread (`prefetched`;
+    ``seconds["read"]`` is the time spent waiting for them), each tracked with
     the rotation since the previous tracked image predicted by the gyro ``imu``, less the
     drift estimate ``nav.bg_b``; ``nav`` None: tracked without a prediction."""
 
     def __init__(self, sequence: Sequence, config: Config, imu: ImuSamples,
                  tracker: TrackerConfig | None = None):
-        self.frames = prefetched(sequence.frames())
+        self.tracker = tracker or TrackerConfig(max_features=config.filter.max_features)
+        self.frames = prefetched((frame, prepare_image(self.tracker, frame.image))
+                                 for frame in sequence.frames())
         self.imu = imu
         self.previous: int | None = None  # the frame tracked last
-        self.tracker = tracker or TrackerConfig(max_features=config.filter.max_features)
         self.cam = camera_from_config(config.camera)
         self.resolution = tuple(config.camera.resolution)
         self.R_bc = config.camera.R_bc
@@ -299,19 +307,18 @@ class OnlineFrontend:
         self.seconds = {"read": 0.0, "frontend": 0.0}
         self.featureless_frames = 0
 
-    def _image(self, k: int) -> np.ndarray:
+    def _image(self, k: int) -> PreparedImage:
         start = time.perf_counter()
-        for frame in self.frames:
-            if frame.t >= self.frame_t[k] - 1e-9:
-                break
-        else:
+        item = next((item for item in self.frames if item[0].t >= self.frame_t[k] - 1e-9), None)
+        if item is None:
             raise InputError(f"image stream ended before frame {k}")
+        frame, prepared = item
         w, h = self.resolution
         if frame.image.shape != (h, w):
             raise InputError(f"{frame.source}: image is {frame.image.shape[1]}x"
                              f"{frame.image.shape[0]}, the camera config says {w}x{h}")
         self.seconds["read"] += time.perf_counter() - start
-        return frame.image
+        return prepared
 
     def _rotation(self, k: int, nav: NavState) -> np.ndarray:
         """``R_cp`` from the previous tracked image's camera to frame ``k``'s."""

@@ -227,8 +227,8 @@ def run_dataset(dataset, config_path=None, gt_path=None, init=None, out_dir="out
     with opencv_threads(1):  # the filter's programs run on the other core meanwhile
         run = execute(config, sequence.source, imu, frame_t, frontend, gt,
                       gt_path or sequence.source, init, out_dir, show_progress)
-    run.metrics["seconds"] = {  # the frontend's thread reads and tracks while the filter runs
-        "reading": round(frontend.seconds["read"], 3),
+    run.metrics["seconds"] = {  # the reader decodes and finds corners, the frontend tracks,
+        "reading": round(frontend.seconds["read"], 3),  # each on its own thread, meanwhile
         "frontend": round(frontend.seconds["frontend"], 3),
         "backend": round(run.result.wall_s - run.result.waiting_s, 3),
     }

@@ -22,6 +22,7 @@ from msckf_jax.frontend.tracker import (
     initial_state,
     klt_forward_backward,
     opencv_threads,
+    prepare_image,
     track_frame,
 )
 from msckf_jax.sim.warp import in_view, rotated_view
@@ -211,3 +212,27 @@ def test_tracks_are_the_same_on_one_opencv_thread(frames, first):
     assert len(default.ids) >= 150
     np.testing.assert_array_equal(single.ids, default.ids)
     np.testing.assert_array_equal(single.uv, default.uv)
+
+
+def test_corners_found_ahead_are_those_fast_finds_under_the_detection_mask(frames, first):
+    """`prepare_image` runs FAST over the whole image before the tracks are known (online, on
+    the reader thread); the detection's mask then keeps exactly the corners FAST itself
+    returns when given that mask, in the same order, and the tracks are the ones a raw image
+    gives."""
+    state = first[0]
+    mask = features.free_mask(frames[1].shape, state.uv, CONFIG.min_distance_px,
+                              CONFIG.border_px, lambda uv: uv[:, 0] > 500)  # a blocked band
+    prepared = prepare_image(CONFIG, frames[1])
+    keep = features.in_mask(prepared.corners_uv, mask)
+    detector = cv2.FastFeatureDetector_create(threshold=CONFIG.fast_threshold,
+                                              nonmaxSuppression=True)
+    reference = detector.detect(frames[1], mask)
+    assert 0 < len(reference) < 0.8 * len(prepared.corners_uv)
+    np.testing.assert_array_equal(prepared.corners_uv[keep], cv2.KeyPoint_convert(reference))
+    np.testing.assert_array_equal(prepared.corners_response[keep],
+                                  [k.response for k in reference])
+    R_cp = cv2.Rodrigues(np.array([0.0, 0.02, 0.0]))[0]
+    raw = track_frame(CONFIG, CAM, state, frames[1], R_cp)[1]
+    ahead = track_frame(CONFIG, CAM, state, prepared, R_cp)[1]
+    for a, b in zip(raw, ahead):
+        np.testing.assert_array_equal(a, b)
