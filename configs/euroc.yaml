@@ -40,6 +40,8 @@ calibration:               # camera-IMU; t_imu = t_cam + time_offset_s
   sigma_rotation_deg: 1.0  # deg, prior std per axis when estimated
   sigma_translation_m: 0.02  # m, prior std per axis when estimated
   sigma_time_offset_s: 0.01  # s, prior std when estimated
+  fej_hold: 0.2            # first-estimate Jacobians wait until a rotation axis's and the
+                           # offset's sigmas are below this fraction of their priors (0: no wait)
 filter:
   max_clones: 20
   max_features: 200

@@ -136,6 +136,9 @@ class CalibrationConfig:
     sigma_rotation_deg: float  # deg, prior std of each axis of the extrinsic rotation
     sigma_translation_m: float  # m, prior std of each axis of the extrinsic translation
     sigma_time_offset_s: float  # s, prior std of the time offset
+    fej_hold: float = 0.2  # first-estimate Jacobians held off (taken at the estimates) while
+    #   every axis of the extrinsic rotation, or the offset, has a sigma over this fraction of
+    #   its prior (the parts estimated; 0: never held)
 
     def __post_init__(self):
         for name in ("sigma_rotation_deg", "sigma_translation_m", "sigma_time_offset_s"):
@@ -145,6 +148,9 @@ class CalibrationConfig:
                                  f"got {value}")
         if not math.isfinite(self.time_offset_s):
             raise ValueError("calibration.time_offset_s must be finite")
+        if not (math.isfinite(self.fej_hold) and self.fej_hold >= 0):
+            raise ValueError(f"calibration.fej_hold must be a finite number >= 0, got "
+                             f"{self.fej_hold}")
 
     def prior_sigma(self) -> np.ndarray:
         """(7,) prior std of the calibration error state ``[theta_bc (rad), dp_bc (m), dtd
@@ -153,6 +159,15 @@ class CalibrationConfig:
         pos = self.sigma_translation_m if self.extrinsics else 0.0
         td = self.sigma_time_offset_s if self.time_offset else 0.0
         return np.array([rot] * 3 + [pos] * 3 + [td])
+
+    def fej_hold_sigma(self) -> np.ndarray:
+        """(7,) the calibration sigmas above which first estimates are held
+        (`held_first_estimates`): ``fej_hold`` times the prior of the extrinsic rotation and
+        the offset where estimated; inf elsewhere (the translation settles slowly, along its
+        least excited axis not at all, and is not waited for)."""
+        hold = self.fej_hold * self.prior_sigma()
+        hold[3:6] = 0.0
+        return np.where(hold > 0, hold, np.inf)
 
 
 @dataclasses.dataclass(frozen=True)

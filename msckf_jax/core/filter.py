@@ -5,10 +5,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from msckf_jax.config import Config
 from msckf_jax.core import ins, slam
-from msckf_jax.core.augment import augment
+from msckf_jax.core.augment import augment, held_first_estimates
 from msckf_jax.core.state import (
     Calibration,
     FilterState,
@@ -64,6 +65,7 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
     L = fcfg.max_slam_features
     calib_sigma = ccfg.prior_sigma()
     offset0 = ccfg.time_offset_s
+    hold_sigma = ccfg.fej_hold_sigma()
 
     def init(nav: NavState, noise, calib: Calibration | None = None) -> FilterState:
         calib = calibration(camera.R_bc, camera.p_bc, offset0) if calib is None else calib
@@ -74,6 +76,8 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
         return ins.propagate(state, chunk, noise, gravity, fcfg.fej)
 
     def before(state: FilterState, plan: FramePlan, noise):
+        if fcfg.fej and np.isfinite(hold_sigma).any():
+            state = held_first_estimates(state, hold_sigma)
         if L > 0:
             state = slam.drop(state, plan.landmark_drop)
         return jax.lax.cond(  # the filter's tests only where the host saw a still frame
