@@ -43,6 +43,8 @@ def test_notebooks_use_the_public_api_not_the_command_line_or_pipeline_modules()
 
 
 _OPENBLAS_THREADS = """
+import os
+os.sched_setaffinity(0, range(os.cpu_count()))  # every core (conftest pins xdist workers)
 import ctypes, msckf_jax, jax.numpy as jnp
 jnp.linalg.cholesky(jnp.eye(64)).block_until_ready()  # XLA's factorization loads scipy's
 paths = sorted({l.split()[-1] for l in open("/proc/self/maps") if "openblas" in l})
@@ -69,7 +71,8 @@ def _openblas_threads(env_value: str | None) -> list[int]:
 def test_openblas_runs_on_one_thread_unless_the_user_sets_it():
     """Importing msckf_jax puts the OpenBLAS that XLA's factorizations call (scipy's, loaded
     on first use) and numpy's on one thread, whose idle worker would otherwise spin on a core;
-    a user's own OPENBLAS_NUM_THREADS is kept."""
+    a user's own OPENBLAS_NUM_THREADS is kept. (OpenBLAS takes no more threads than the
+    process has cores, so the child is given every core.)"""
     default = _openblas_threads(None)
     assert len(default) >= 1 and default == [1] * len(default)
     if (os.cpu_count() or 1) >= 2:
