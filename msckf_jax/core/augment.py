@@ -44,6 +44,13 @@ def camera_pose(q_nb, p_n, calib: Calibration):
     return quat_mul(q_nb, calib.q_bc), p_n + quat_to_rot(q_nb) @ calib.p_bc
 
 
+def body_pose_of_camera(q_nc, p_nc, calib: Calibration):
+    """Body pose (q_nb, p_n) of the camera pose ``(q_nc, p_nc)`` ((..., 4), (..., 3)) with the
+    extrinsic of ``calib``: the inverse of `camera_pose`."""
+    q_nb = quat_mul(q_nc, quat_conj(calib.q_bc))
+    return q_nb, p_nc - quat_to_rot(q_nb) @ calib.p_bc
+
+
 def body_pose(nav: NavState, omega_b, delta):
     """Body pose (q_nb, p_n) at IMU time ``nav.t + delta`` (s): moved on at the bias-corrected
     rate ``omega_b - bg_b`` (rad/s) and the velocity ``v_n``."""
@@ -83,8 +90,7 @@ def held_first_estimates(state: FilterState, hold_sigma) -> FilterState:
 
     def reset(s: FilterState) -> FilterState:
         c = s.clones
-        q_nb = jax.vmap(lambda q: quat_mul(q, quat_conj(s.calib.q_bc)))(c.q_nc)
-        p_nb = c.p_nc - jax.vmap(lambda q: quat_to_rot(q) @ s.calib.p_bc)(q_nb)
+        q_nb, p_nb = body_pose_of_camera(c.q_nc, c.p_nc, s.calib)
         return s._replace(nav_fej=s.nav, clones=c._replace(q_nb_fej=q_nb, p_nb_fej=p_nb),
                           landmarks=s.landmarks._replace(lam_fej=s.landmarks.lam))
 
