@@ -88,7 +88,8 @@ def bench_propagation(config, repeats=200) -> dict:
     dt[:10] = 0.005
     chunk = ImuChunk(jnp.asarray(dt), jnp.asarray(rng.normal(size=(K, 3))),
                          jnp.asarray(rng.normal(size=(K, 3)) + [0, 0, 9.81]))
-    compile_s, ms = _timed(lambda: filt.propagate(state, chunk, config.noise), repeats)
+    noise = jax.device_put(config.noise)  # once, as `run_frames` does
+    compile_s, ms = _timed(lambda: filt.propagate(state, chunk, noise), repeats)
     return {"propagate_ms": ms, "propagate_compile_s": compile_s}
 
 
@@ -119,7 +120,8 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
     state = state._replace(tracks=state.tracks._replace(
         xy=jnp.asarray(xy), obs=jnp.ones((F, N), bool)))
     plan = _plan(0, N, F, n_features, L)._replace(landmark_seen=jnp.ones(L, bool))
-    compile_s, ms = _timed(lambda: filt.on_frame(state, plan, config.noise), repeats)
+    noise = jax.device_put(config.noise)
+    compile_s, ms = _timed(lambda: filt.on_frame(state, plan, noise), repeats)
     return {"on_frame_ms": ms, "on_frame_compile_s": compile_s, "features": n_features,
             "landmarks": L}
 

@@ -141,31 +141,52 @@ def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float,
 
     ``fej``: the transition of each step at the first estimate of its start
     (`transition_matrix_fej`); only the chunk's first step can differ, as updates come between
-    chunks. The propagated state is its own first estimate (``state.nav_fej``)."""
+    chunks. The propagated state is its own first estimate (``state.nav_fej``).
 
-    def step(carry, sample):
-        nav, nav_fej, P_ii, Phi_acc, omega_b = carry
-        dt, gyro_b, accel_b = sample
-        omega_b = jnp.where(dt > 0, gyro_b, omega_b)
-        nav_next = mechanize(nav, dt, gyro_b, accel_b, noise, gravity)
-        if fej:
-            lin = nav_fej._replace(bg_b=nav.bg_b, ba_b=nav.ba_b)  # biases: the estimate used
-            moved = dt > 0  # padding (dt = 0) leaves everything as it is
-            Phi = jnp.where(moved, transition_matrix_fej(lin, nav_next, dt, gyro_b, accel_b,
-                                                         noise, gravity), jnp.eye(IMU_DIM))
-            nav_fej = jax.tree_util.tree_map(lambda a, b: jnp.where(moved, a, b), nav_next,
-                                             nav_fej)
-        else:
-            lin, nav_fej = nav, nav_next
-            Phi = transition_matrix(nav, dt, gyro_b, accel_b, noise)
-        P_ii = Phi @ P_ii @ Phi.T + discrete_noise(Phi, lin, dt, accel_b, noise)
-        return (nav_next, nav_fej, _symmetrize(P_ii), Phi @ Phi_acc, omega_b), None
+    The nominal states come first (a scan of `mechanize` alone); every step's ``Phi`` and
+    ``Q_d`` then at once (vmapped over the steps); the scan over the covariance is left with
+    ``P = Phi P Phi^T + Q_d``: a step of the scan costs a few operations, not a hundred."""
+    def mechanized(nav, sample):
+        nav_next = mechanize(nav, *sample, noise, gravity)
+        return nav_next, nav_next
+
+    nav, navs = jax.lax.scan(mechanized, state.nav, chunk)
+    start = jax.tree_util.tree_map(lambda x0, xs: jnp.concatenate([x0[None], xs[:-1]]),
+                                   state.nav, navs)  # each step's start
+    moved = chunk.dt > 0  # padding (dt = 0) leaves everything as it is
+    if fej:  # the first estimate: the chunk's own until a step has moved, then the nominal
+        fresh = jnp.concatenate([jnp.zeros(1, bool), jnp.cumsum(moved)[:-1] > 0])
+        lin = jax.tree_util.tree_map(
+            lambda x0, xs: jnp.where(fresh.reshape((-1,) + (1,) * x0.ndim), xs, x0[None]),
+            state.nav_fej, start)._replace(bg_b=start.bg_b, ba_b=start.ba_b)
+        Phi = jax.vmap(transition_matrix_fej, (0, 0, 0, 0, 0, None, None))(
+            lin, navs, chunk.dt, chunk.gyro_b, chunk.accel_b, noise, gravity)
+        Phi = jnp.where(moved[:, None, None], Phi, jnp.eye(IMU_DIM))
+        nav_fej = jax.tree_util.tree_map(lambda a, b: jnp.where(jnp.any(moved), a, b), nav,
+                                         state.nav_fej)
+    else:
+        lin, nav_fej = start, nav
+        Phi = jax.vmap(transition_matrix, (0, 0, 0, 0, None))(start, chunk.dt, chunk.gyro_b,
+                                                              chunk.accel_b, noise)
+    Q = jax.vmap(discrete_noise, (0, 0, 0, 0, None))(Phi, lin, chunk.dt, chunk.accel_b, noise)
+
+    def covariance(carry, step):
+        P_ii, Phi_acc = carry
+        Phi_k, Q_k = step
+        return (_symmetrize(Phi_k @ P_ii @ Phi_k.T + Q_k), Phi_k @ Phi_acc), None
 
     P = state.P
-    carry0 = (state.nav, state.nav_fej, P[:IMU_DIM, :IMU_DIM], jnp.eye(IMU_DIM), state.omega_b)
-    (nav, nav_fej, P_ii, Phi_acc, omega_b), _ = jax.lax.scan(step, carry0, chunk)
+    (P_ii, Phi_acc), _ = jax.lax.scan(covariance, (P[:IMU_DIM, :IMU_DIM], jnp.eye(IMU_DIM)),
+                                      (Phi, Q))
+    omega_b = _last_moved(chunk.gyro_b, moved, state.omega_b)
     P_ic = Phi_acc @ P[:IMU_DIM, IMU_DIM:]
     P = P.at[:IMU_DIM, :IMU_DIM].set(P_ii)
     P = P.at[:IMU_DIM, IMU_DIM:].set(P_ic)
     P = P.at[IMU_DIM:, :IMU_DIM].set(P_ic.T)
     return state._replace(nav=nav, nav_fej=nav_fej, omega_b=omega_b, P=P)
+
+
+def _last_moved(rows, moved, default):
+    """The last of ``rows`` (K, ...) where ``moved`` (K,), else ``default``."""
+    index = jnp.max(jnp.where(moved, jnp.arange(moved.shape[0]), -1))
+    return jnp.where(index >= 0, rows[jnp.maximum(index, 0)], default)
