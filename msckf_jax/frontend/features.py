@@ -12,9 +12,25 @@ def cell_index(uv: np.ndarray, cell_px: tuple[float, float], cols: int) -> np.nd
     return row * cols + col
 
 
+def best_first(cells: np.ndarray, *keys: np.ndarray) -> np.ndarray:
+    """Order (N,) of the items by cell, and inside each cell by ``keys`` (first key first),
+    largest first; ties in their given order."""
+    return np.lexsort(tuple(-k for k in reversed(keys)) + (cells,))
+
+
+def best_of_each_cell(order: np.ndarray, cells: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Indices (ascending) of the best item of each cell among those ``keep`` (N,) allows,
+    given all items' `best_first` ``order`` and ``cells`` (N,): without sorting again."""
+    kept = order[keep[order]]
+    kept_cells = cells[kept]
+    first = np.ones(len(kept), dtype=bool)
+    first[1:] = kept_cells[1:] != kept_cells[:-1]
+    return np.sort(kept[first])
+
+
 def rank_in_cells(cells: np.ndarray, *keys: np.ndarray) -> np.ndarray:
     """Rank (N,) of each item inside its cell by ``keys`` (first key first), largest first."""
-    order = np.lexsort(tuple(-k for k in reversed(keys)) + (cells,))
+    order = best_first(cells, *keys)
     sorted_cells = cells[order]
     first = np.searchsorted(sorted_cells, sorted_cells, side="left")
     rank = np.empty(len(cells), dtype=np.int64)

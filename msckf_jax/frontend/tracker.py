@@ -68,6 +68,8 @@ class PreparedImage(NamedTuple):
     image: np.ndarray  # (H, W) uint8, after preparation
     corners_uv: np.ndarray  # (K, 2) float32 px, integer pixels in scan order
     corners_response: np.ndarray  # (K,) float32
+    corners_cell: np.ndarray  # (K,) int64, cell of each on the min_distance_px grid
+    corners_order: np.ndarray  # (K,) int64, `features.best_first` on those cells
 
 
 class FrameTracks(NamedTuple):
@@ -105,14 +107,18 @@ def prepare_image(config: TrackerConfig, image: np.ndarray,
                   timings: dict | None = None) -> PreparedImage:
     """S1 (CLAHE when configured) and FAST over the whole prepared image: the part of a frame's
     work that needs no tracks (the online frontend runs it on its reader thread, ahead of the
-    tracking). The detection keeps the corners its mask allows, exactly those FAST finds when
-    given that mask."""
+    tracking), and the corners ordered best first in each cell of the detection's finest grid
+    (``min_distance_px``). The detection keeps the corners its mask allows, exactly those FAST
+    finds when given that mask, and of those the best of each such cell without sorting again."""
     with _stage(timings, "pyramid"):
         if config.use_clahe:
             tiles = (config.clahe_tiles, config.clahe_tiles)
             image = cv2.createCLAHE(config.clahe_clip, tiles).apply(image)
     with _stage(timings, "detect"):
-        return PreparedImage(image, *features.fast_keypoints(image, config.fast_threshold))
+        uv, response = features.fast_keypoints(image, config.fast_threshold)
+        d = config.min_distance_px
+        cells = features.cell_index(uv, (d, d), -(-image.shape[1] // d))
+        return PreparedImage(image, uv, response, cells, features.best_first(cells, response))
 
 
 def _prepared(config, image, timings) -> PreparedImage:
@@ -205,11 +211,9 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
     d = config.min_distance_px
     mask = features.free_mask(prepared.image.shape, state.uv, d, config.border_px,
                               lambda uv: free[features.cell_index(uv, cell_px, cols)] == 0)
-    keep = features.in_mask(prepared.corners_uv, mask)
+    keep = features.best_of_each_cell(prepared.corners_order, prepared.corners_cell,
+                                      features.in_mask(prepared.corners_uv, mask))
     uv, response = prepared.corners_uv[keep], prepared.corners_response[keep]
-    fine = features.cell_index(uv, (d, d), -(-cam.resolution[0] // d))
-    keep = features.keep_best_per_cell(fine, 1, response)
-    uv, response = uv[keep], response[keep]
     keep = features.keep_best_per_cell(features.cell_index(uv, cell_px, cols), free, response)
     uv, response = uv[keep], response[keep]
     keep = ~features.shadowed(uv, config.min_distance_px, response)
