@@ -119,14 +119,16 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     """The filter from ``nav0`` over the frames at ``frame_t`` (s, on the IMU clock:
     `imu_frame_times`) at or after ``nav0.t``.
 
-    ``observe(k, nav) -> (ids, xy)``: the features of frame ``k``, given the latest estimate
-    the host has read back (`NavState`, for the gyro drift of a rotation prediction). Frame
-    ``k + 1`` is observed on a thread of its own while this one propagates and updates frame
-    ``k`` (OpenCV and XLA release the GIL; with its inputs ready, a frame's program ran
-    largely inside the dispatching call, 2-4 ms of 7, so JAX's asynchronous dispatch alone
-    left the two mostly in sequence), one frame at a time and in order, with the estimate of
-    frame ``k - 1``: the result does not depend on the timing.
-    ``progress(t, nav)`` is called once per frame with its estimate;
+    ``observe(k, nav) -> (ids, xy)``: the features of frame ``k``, given an estimate the host
+    has read back (`NavState`, for the gyro drift of a rotation prediction: that of frame
+    ``k - 3``, or the last before). Frame ``k + 1`` is observed on a thread of its own while
+    this one propagates and updates frame ``k`` (OpenCV and XLA release the GIL), one frame
+    at a time and in order. Frame ``k`` is read back (its divergence check, its outputs) once
+    frame ``k + 1`` is dispatched, so that the host prepares a frame while XLA computes the
+    one before (on the real tracks the host had waited 1.7 ms per frame for the result); the
+    frame dispatched after one that diverged is computed again, from the reset. The result
+    does not depend on the timing. ``progress(t, nav)`` is called once per frame with its
+    estimate;
     ``warn(message)`` when the filter diverges and is reset (re-initialized at its last finite
     estimate with the initial covariance and an empty window), and at each IMU gap over
     ``imu.max_gap_s``: one up to ``imu.max_bridge_s`` is propagated across (the covariance
@@ -141,9 +143,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                                                         frame_output))
     state, plans = filt.init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
-    out_t, out_p, out_q, out_v, out_s, out_l, reports, calib = [], [], [], [], [], [], [], []
-    too_short, over_capacity, resets, restarts, gated_streak = 0, 0, 0, 0, 0
-    good_nav = jax.device_get(nav0)
+    log = _FrameLog(fcfg, jax.device_get(nav0), progress)
     t_now = float(nav0.t)
     gaps = [g for g in imu_gaps(imu, config.imu.max_gap_s) if g[0] >= t_now]
     warn = warn or warn_stderr
@@ -153,10 +153,38 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             state = step(state, chunk, noise)
         return state
 
+    def dispatch(state, plans, t0, t1, features):
+        """The frame at ``t1`` propagated from ``t0`` and updated: its state, and what
+        `settle` reads back of it (not waited for)."""
+        plan, stats = plans.plan(*features, imu_window(imu, t1, fcfg.zupt_window_s))
+        state, report = on_frame(propagate(state, t0, t1), plan, noise)
+        return state, (output(state), report, stats)
+
+    def settle(pending):
+        """Read back and record a dispatched frame; on a divergence, the reset (state and
+        planner) to go on from, else None."""
+        k, t_frame, handles = pending
+        (nav, P_core, points, calib_now), report, stats = jax.device_get(handles)
+        diverged = log.check(nav, P_core, report, stats)
+        reset = None
+        if diverged is not None:
+            restart = log.good_nav if diverged.kind.restart_from_previous_frame else nav
+            warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
+                 "reset")
+            reset = filt.init(restart, noise), planner_for(config)
+            nav, P_core, _, calib_now = jax.device_get(output(reset[0]))
+        log.keep(t_frame, nav, P_core, points, calib_now, report)
+        return reset
+
+    pending = None  # (k, t, handles) of the frame dispatched last, not yet read back
     start = time.perf_counter()
     with ObserveAhead(observe) as frontend:
         for k in range(first, len(frame_t)):
             t_frame = float(frame_t[k])
+            if pending is not None and ((gaps and gaps[0][0] < t_frame)
+                                        or t_frame > imu.t[-1]):
+                state, plans = settle(pending) or (state, plans)
+                pending = None
             while gaps and gaps[0][0] < t_frame:
                 (t_gap, t_end), gaps = gaps[0], gaps[1:]
                 if t_end - t_gap <= config.imu.max_bridge_s:
@@ -168,55 +196,71 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                      "after it")
                 nav = jax.device_get(propagate(state, t_now, t_gap).nav)
                 state = filt.init(nav._replace(t=t_end), noise, state.calib)
-                plans, gated_streak = planner_for(config), 0
-                t_now, restarts = t_end, restarts + 1
+                plans, log.gated_streak = planner_for(config), 0
+                t_now, log.restarts = t_end, log.restarts + 1
             if t_frame < t_now:
                 continue  # inside a gap the filter restarted after
             if t_frame > imu.t[-1]:
                 warn(f"{len(frame_t) - k} frames after the last IMU sample (t = {imu.t[-1]:.3f} s) "
                      "skipped")
                 break
-            features = frontend(k, good_nav)
+            features = frontend(k, log.good_nav)
             if k + 1 < len(frame_t) and frame_t[k + 1] <= imu.t[-1]:
-                frontend.submit(k + 1, good_nav)  # tracked while frame k updates
-            state = propagate(state, t_now, t_frame)
-            t_now = t_frame
-            plan, stats = plans.plan(*features, imu_window(imu, t_frame, fcfg.zupt_window_s))
-            too_short += stats.too_short
-            over_capacity += stats.over_capacity
-            state, report = on_frame(state, plan, noise)
-            (nav, P_core, points, calib_now), report = jax.device_get((output(state), report))
-            fused = report.used > 0 or report.slam_used > 0
-            gated_streak = 0 if fused else gated_streak + int(report.gated > 0)
-            P_imu = P_core[:IMU_DIM, :IMU_DIM]
-            diverged = divergence(nav, P_imu, gated_streak, fcfg)
-            if diverged is not None:
-                resets += 1
-                good_nav = good_nav if diverged.kind.restart_from_previous_frame else nav
-                warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
-                     "reset")
-                state, plans, gated_streak = filt.init(good_nav, noise), planner_for(config), 0
-                nav, P_core, _, calib_now = jax.device_get(output(state))
-                P_imu = P_core[:IMU_DIM, :IMU_DIM]
-            good_nav = nav
-            out_t.append(t_frame)
-            out_p.append(nav.p_n)
-            out_q.append(nav.q_nb)
-            out_v.append(nav.v_n)
-            out_s.append(P_imu)
-            out_l.append(points)
-            reports.append(report)
-            calib.append((calib_now, calibration_sigma(P_core)))
-            if progress is not None:
-                progress(t_frame, nav)
-    wall = time.perf_counter() - start
-    stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
-    cal = (Calibration(*(np.asarray(x) for x in zip(*(c for c, _ in calib)))) if calib else
-           Calibration(np.zeros((0, 4)), np.zeros((0, 3)), np.zeros(0)))
-    return RunResult(np.asarray(out_t), np.asarray(out_p), np.asarray(out_q), np.asarray(out_v),
-                     np.asarray(out_s), np.asarray(out_l).reshape(len(out_t), -1, 3), stacked,
-                     cal, np.asarray([s for _, s in calib]).reshape(-1, 7),
-                     too_short, over_capacity, resets, restarts, wall, frontend.waiting_s)
+                frontend.submit(k + 1, log.good_nav)  # tracked while frame k updates
+            dispatched = dispatch(state, plans, t_now, t_frame, features)
+            if pending is not None:
+                reset = settle(pending)
+                if reset is not None:  # frame k again, from the reset
+                    dispatched = dispatch(*reset, t_now, t_frame, features)
+                    plans = reset[1]
+            state, handles = dispatched
+            pending, t_now = (k, t_frame, handles), t_frame
+        if pending is not None:
+            settle(pending)
+    return log.result(time.perf_counter() - start, frontend.waiting_s)
+
+
+class _FrameLog:
+    """What `run_frames` keeps of each frame it reads back, the divergence check and the
+    counters."""
+
+    def __init__(self, fcfg: FilterConfig, nav0: NavState, progress):
+        self.fcfg, self.progress = fcfg, progress
+        self.good_nav = nav0  # the estimate of the last frame kept (host arrays)
+        self.frames: list = []  # (t, nav, P_imu, points, report, calib, calib_sigma) per frame
+        self.too_short = self.over_capacity = self.resets = self.restarts = 0
+        self.gated_streak = 0
+
+    def check(self, nav: NavState, P_core, report: FrameReport, stats) -> Diverged | None:
+        """Count a frame read back; its divergence, if it diverged."""
+        self.too_short += stats.too_short
+        self.over_capacity += stats.over_capacity
+        fused = report.used > 0 or report.slam_used > 0
+        self.gated_streak = 0 if fused else self.gated_streak + int(report.gated > 0)
+        diverged = divergence(nav, P_core[:IMU_DIM, :IMU_DIM], self.gated_streak, self.fcfg)
+        if diverged is not None:
+            self.resets, self.gated_streak = self.resets + 1, 0
+        return diverged
+
+    def keep(self, t: float, nav: NavState, P_core, points, calib: Calibration,
+             report: FrameReport) -> None:
+        """Record a frame's estimate (after a reset, the reset's) and report its progress."""
+        self.frames.append((t, nav, P_core[:IMU_DIM, :IMU_DIM], points, report, calib,
+                            calibration_sigma(P_core)))
+        self.good_nav = nav
+        if self.progress is not None:
+            self.progress(t, nav)
+
+    def result(self, wall_s: float, waiting_s: float) -> RunResult:
+        t, nav, P_imu, points, reports, calib, sigma = list(zip(*self.frames)) or [()] * 7
+        stacked = FrameReport(*(np.asarray(x) for x in zip(*reports)))
+        cal = (Calibration(*(np.asarray(x) for x in zip(*calib))) if calib else
+               Calibration(np.zeros((0, 4)), np.zeros((0, 3)), np.zeros(0)))
+        return RunResult(np.asarray(t), np.asarray([n.p_n for n in nav]),
+                         np.asarray([n.q_nb for n in nav]), np.asarray([n.v_n for n in nav]),
+                         np.asarray(P_imu), np.asarray(points).reshape(len(t), -1, 3), stacked,
+                         cal, np.asarray(sigma).reshape(-1, 7), self.too_short,
+                         self.over_capacity, self.resets, self.restarts, wall_s, waiting_s)
 
 
 @jax.jit

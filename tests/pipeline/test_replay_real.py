@@ -1,6 +1,7 @@
 """The backend on the real EuRoC V1_01 tracks (30 s, 601 frames), from the ground-truth start."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -8,12 +9,13 @@ import pytest
 from msckf_jax import cli
 from msckf_jax.config import with_filter
 from msckf_jax.core.filter import make_filter
+from msckf_jax.core.state import POS
 from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS
 from msckf_jax.datasets.groundtruth import poses
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
-from msckf_jax.pipeline.online import run_tracks
-from msckf_jax.pipeline.planning import bucket_sizes
+from msckf_jax.pipeline.online import run_frames, run_tracks
+from msckf_jax.pipeline.planning import bucket_sizes, frames_by_index, imu_frame_times
 from tests.helpers import compiled_variants
 
 
@@ -80,3 +82,24 @@ def test_replay_names_bad_file(tmp_path, capsys):
     bad.write_text("not,a,track,file\n")
     assert cli.main(["replay", str(bad), "--init", "static", "--out", str(tmp_path)]) == 2
     assert f"{bad}:1: not a feature-track CSV" in capsys.readouterr().err
+
+
+def test_the_frame_after_a_divergence_goes_on_from_the_reset(v101_tracks, v101_groundtruth,
+                                                             config):
+    """A frame is read back (and checked) once the next is dispatched; when it diverged, the
+    next is computed again, from the reset. With ``divergence_max_sigma`` 2 cm (the initial
+    position sigma is 1 cm) the filter diverges every few frames, never twice in a row: the
+    frame after a reset starts from its covariance (computed from the diverged state instead,
+    its sigma would be over the limit too). Measured: 29 resets in 601 frames."""
+    tight = with_filter(config, divergence_max_sigma=0.02)
+    frames = frames_by_index(v101_tracks)
+    messages = []
+    run = run_frames(imu_frame_times(v101_tracks.frame_t, tight), v101_tracks.imu(),
+                     lambda k, nav: frames[k], tight,
+                     v101_run_start(v101_tracks, v101_groundtruth), warn=messages.append)
+    diverged = [int(re.search(r"diverged at frame (\d+)", m).group(1)) for m in messages
+                if "diverged" in m]
+    assert run.resets == len(diverged) >= 10
+    assert np.all(np.diff(diverged) > 1)
+    sigma = np.sqrt(np.diagonal(run.P_imu[:, POS, POS], axis1=1, axis2=2).max(axis=1))
+    assert len(run.t) == len(v101_tracks.frame_t) and np.all(sigma <= 0.02)
