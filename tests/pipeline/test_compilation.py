@@ -75,3 +75,21 @@ def test_an_unreadable_stored_program_is_traced_again(tmp_path):
     assert not list(tmp_path.glob("*.part"))
     StoredProgram(_counting_function(traces), tmp_path, "settings")(pair, 2.0)
     assert len(traces) == 2  # the rewritten file is whole
+
+
+def test_the_same_function_and_settings_get_the_program_already_loaded(tmp_path):
+    """A second run in one process (a new filter, so a new jitted function of the same name
+    and settings) gets the `StoredProgram` the first made, with the programs it loaded; other
+    settings, or another directory, get their own. (Nothing is called here: a compilation
+    would fix this process's persistent cache on ``tmp_path``.)"""
+    previous = jax.config.jax_compilation_cache_dir
+    try:
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path / "a"))
+        first = stored(_counting_function([]), "settings")
+        assert isinstance(first, StoredProgram) and first.directory == tmp_path / "a" / "exported"
+        assert stored(_counting_function([]), "settings") is first
+        assert stored(_counting_function([]), "other settings") is not first
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path / "b"))
+        assert stored(_counting_function([]), "settings") is not first
+    finally:
+        jax.config.update("jax_compilation_cache_dir", previous)
