@@ -227,7 +227,8 @@ def bench_end_to_end(seconds: float = 60.0) -> dict:
     split = metrics["seconds"]
     return {"e2e_seconds": seconds, "e2e_first_run_s": first_s, "e2e_second_run_s": second_s,
             "e2e_realtime_factor": seconds / second_s,
-            "e2e_peak_mb": max(first["peak_memory_mb"], metrics["peak_memory_mb"]),
+            "e2e_first_peak_mb": first["peak_memory_mb"],  # compilation included
+            "e2e_second_peak_mb": metrics["peak_memory_mb"],
             "e2e_reading_s": split["reading"], "e2e_frontend_s": split["frontend"],
             "e2e_backend_s": split["backend"], "e2e_ate_m": metrics["ate_rmse_m"]}
 
