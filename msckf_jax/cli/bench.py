@@ -29,6 +29,7 @@ from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.filter import make_filter
 from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.core.state import FramePlan, ImuChunk, nav_state
+from msckf_jax.core.xla import jit
 from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS, shipped
 from msckf_jax.datasets.euroc import iter_images
 from msckf_jax.datasets.groundtruth import load_groundtruth, poses
@@ -102,8 +103,9 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
     rng = np.random.default_rng(1)
     state = filt.init(nav_state(0.0, [1.0, 0, 0, 0], [1.0, 0, 0], [0, 0, 0]), config.noise)
     # fill the window with clones along a line and a table of consistent observations
-    for k in range(N):
-        state = state._replace(nav=state.nav._replace(p_n=jnp.array([0.05 * k, 0, 0])))
+    for k in range(N):  # the first estimate moved too, as propagation moves it
+        nav = state.nav._replace(p_n=jnp.array([0.05 * k, 0, 0]))
+        state = state._replace(nav=nav, nav_fej=nav)
         state = filt.on_frame(state, _plan(k % N, k, F, 0, L), config.noise)[0]
     if L > 0:  # landmarks anchored in the newest clone, 3-8 m ahead, each with 1 cm^2 / m^2
         lam = np.column_stack([rng.uniform(-0.3, 0.3, (L, 2)), 1 / rng.uniform(3, 8, L)])
@@ -162,7 +164,7 @@ def bench_scan(config) -> dict:
     prep_s = time.perf_counter() - prep_s
     program = replay_program(config)
     compile_s, scan_ms = _timed(lambda: program(config.noise, padded, nav0), 3)
-    grad = jax.jit(jax.grad(tuning.loss_function("nll", config)))
+    grad = jit(jax.grad(tuning.loss_function("nll", config)))
     data = tuning.LossData(padded, nav0)
     grad_compile_s, grad_ms = _timed(lambda: grad(config.noise, data), 2)
     scan_s, grad_s = 1e-3 * scan_ms, 1e-3 * grad_ms

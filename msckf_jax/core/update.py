@@ -40,11 +40,13 @@ from msckf_jax.core.state import (
     clone_rows,
     landmark_rows,
 )
-from msckf_jax.core.triangulate import OK, triangulate
+from msckf_jax.core.triangulate import LOW_PARALLAX, OK, triangulate
 
 LOG_2PI = math.log(2.0 * math.pi)
 Z95 = 1.6448536269514722  # standard normal 95 % quantile
 Z975 = 1.959963984540054  # standard normal 97.5 % quantile
+MAX_CONDITION = 1e12  # trace(F) trace(F^-1) of a usable feature's F = H_f^T H_f (about
+#                        2 / parallax^2 in rad: 1e4 at 1 deg; 1e12 is a singular F)
 
 
 class FeatureBlocks(NamedTuple):
@@ -244,6 +246,15 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     window = clone_rows(c.valid.shape[0])
     P_cc = state.P[window, window]
     terms = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
+    # a feature with no parallax at the Jacobians' poses (the first estimates, with FEJ) has a
+    # singular F: unusable, its terms zeroed (a weight of 0 times NaN reaches every sum)
+    trace_F = jnp.sum(blocks.H_f * blocks.H_f, axis=(1, 2, 3))
+    posed = (trace_F * jnp.trace(terms.F_inv, axis1=1, axis2=2) < MAX_CONDITION) & jnp.isfinite(
+        terms.nis + terms.logdet)
+    terms = jax.tree.map(lambda x: jnp.where(posed.reshape((-1,) + (1,) * (x.ndim - 1)), x, 0.0),
+                         terms)
+    status = jnp.where(usable & ~posed, LOW_PARALLAX, tri.status)
+    usable = usable & posed
     nis = terms.nis
     dof = 2 * jnp.sum(obs, axis=1) - 3
     threshold = chi2_quantile_95(dof)
@@ -257,7 +268,7 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     points = PointInit(p_f_n - terms.gain @ dx[window], p_f_n, terms.gain,
                        sigma2 * terms.F_inv, accepted)
     nll = jnp.where(usable, robust_nll(nis, logdet, dof), 0.0)
-    return state, UpdateReport(tri.status, accepted, jnp.where(usable, nis, 0.0), dof,
+    return state, UpdateReport(status, accepted, jnp.where(usable, nis, 0.0), dof,
                                nll), points
 
 

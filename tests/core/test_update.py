@@ -20,6 +20,7 @@ from msckf_jax.core.state import (
     initial_state,
     nav_state,
 )
+from msckf_jax.core.triangulate import LOW_PARALLAX, OK
 from msckf_jax.core.update import (
     _information_update,
     _null_space_terms,
@@ -198,3 +199,34 @@ def test_gate_rejects_or_down_weights_an_outlier_and_reports_its_likelihood(conf
     ref = apply_correction(state._replace(P=jnp.asarray(P_ref)), jnp.asarray(K @ r))
     assert np.abs(np.asarray(out.nav.v_n - ref.nav.v_n)).max() < 1e-10
     assert np.abs(np.asarray(out.clones.p_nc - ref.clones.p_nc)).max() < 1e-10
+
+
+def test_a_feature_without_parallax_at_the_first_estimates_is_left_out(config):
+    """Feature 0 is seen by clones 2-4, whose first estimates share one position: its
+    Jacobian has no parallax there (F = H_f^T H_f singular) though the estimates have. It is
+    left out as LOW_PARALLAX, and the update is that of feature 1 alone, finite (0 times its
+    NaN terms used to reach every sum)."""
+    rng = np.random.default_rng(5)
+    N, focal = 5, 458.0
+    fcfg = dataclasses.replace(config.filter, fej=True)
+    state = window_state(config, rng, N)
+    c = state.clones
+    state = state._replace(clones=c._replace(p_nb_fej=c.p_nb_fej.at[2:].set(c.p_nb_fej[2])))
+    tab = state.tracks
+    seen = (np.arange(N) >= 2, np.ones(N, bool))
+    for k, p_f in enumerate(([0.3, -0.2, 4.0], [-0.5, 0.4, 5.0])):
+        p_c = np.einsum("iba,ib->ia", np.asarray(quat_to_rot(c.q_nc)), np.asarray(p_f) - c.p_nc)
+        xy = p_c[:, :2] / p_c[:, 2:] + rng.normal(size=(N, 2)) / focal
+        tab = tab._replace(xy=tab.xy.at[k].set(jnp.asarray(xy)),
+                           obs=tab.obs.at[k].set(jnp.asarray(seen[k])))
+    state = state._replace(tracks=tab)
+    rows = jnp.array([0, 1], jnp.int32)
+    out, rep, _ = msckf_update(state, rows, jnp.array([True, True]), config.noise, fcfg, focal)
+    alone, rep1, _ = msckf_update(state, rows, jnp.array([False, True]), config.noise, fcfg,
+                                  focal)
+    assert int(rep.status[0]) == LOW_PARALLAX and int(rep.status[1]) == OK
+    assert np.array_equal(np.asarray(rep.accepted), [False, True])
+    assert np.isfinite(np.asarray(out.P)).all() and np.isfinite(float(rep.nll.sum()))
+    assert np.abs(np.asarray(out.P - alone.P)).max() < 1e-15
+    assert np.abs(np.asarray(out.nav.p_n - alone.nav.p_n)).max() < 1e-15
+    assert float(rep.nll[1]) == float(rep1.nll[1]) and float(rep.nll[0]) == 0.0
