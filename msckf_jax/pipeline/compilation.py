@@ -14,6 +14,8 @@ import jax
 import jaxlib
 import numpy as np
 
+from msckf_jax.core.xla import jit
+
 
 def cache_dir() -> Path:
     """Where compiled programs are kept: ``$MSCKF_JAX_CACHE_DIR``, else ``msckf_jax/jax`` in
@@ -108,7 +110,7 @@ class StoredProgram:
         program = self.programs.get(signature)
         if program is None:
             exported = self._load_or_export(args, signature)
-            program = self.programs[signature] = jax.jit(exported.call)
+            program = self.programs[signature] = jit(exported.call)
         return program(*args)
 
 

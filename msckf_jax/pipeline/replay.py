@@ -30,6 +30,7 @@ from msckf_jax.core.state import (
     NavState,
     calibration_sigma,
 )
+from msckf_jax.core.xla import jit
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.pipeline.planning import (
@@ -217,7 +218,7 @@ def _replay_program(filt: Filter, bucketed: bool):
         _, out = jax.lax.scan(body, filt.init(nav0, noise), (padded.imu, padded.plan))
         return out
 
-    return jax.jit(run)
+    return jit(run)
 
 
 def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
@@ -290,4 +291,4 @@ def _batch_program(filt: Filter, runs: bool, params: bool):
         fn = jax.vmap(fn, in_axes=(None, 0, 0))
     if params:
         fn = jax.vmap(fn, in_axes=(0, None, None))
-    return jax.jit(fn)
+    return jit(fn)

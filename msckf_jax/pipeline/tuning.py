@@ -60,6 +60,7 @@ from tqdm import tqdm
 
 from msckf_jax.config import Config, NoiseParams, default_config_path, load_config, with_filter
 from msckf_jax.core.state import NavState
+from msckf_jax.core.xla import jit
 from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth, poses
 from msckf_jax.datasets.sequence import check_imu
 from msckf_jax.datasets.tracks import TrackSequence, load_tracks
@@ -182,7 +183,7 @@ def _value_and_grad(loss, free: tuple):
         held = NoiseParams(*(x if f else jax.lax.stop_gradient(x) for x, f in zip(theta, free)))
         return _batch_mean(loss, from_log(held), batch)
 
-    return jax.jit(jax.value_and_grad(of_log))
+    return jit(jax.value_and_grad(of_log))
 
 
 def _batch_mean(loss, noise, batch: LossData):
@@ -201,7 +202,7 @@ REFINE_FACTORS = tuple(10.0 ** np.arange(-0.5, 0.51, 0.125))
 @functools.lru_cache(maxsize=16)
 def _batch_value(loss):
     """Jitted ``loss`` averaged over a batch (`batch_data`, `lax.map`)."""
-    return jax.jit(functools.partial(_batch_mean, loss))
+    return jit(functools.partial(_batch_mean, loss))
 
 
 def common_factor(loss, batch: LossData, noise: NoiseParams, names, factors):

@@ -1,5 +1,5 @@
 """Stored programs: a jitted function's traced program kept on disk and used again without
-tracing, by a new process or a new `StoredProgram`."""
+tracing, by a new process or a new `StoredProgram`; the XLA options programs compile with."""
 
 from typing import NamedTuple
 
@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from msckf_jax.core.xla import compiler_options, jit
 from msckf_jax.pipeline.compilation import StoredProgram, stored
 
 
@@ -93,3 +94,14 @@ def test_the_same_function_and_settings_get_the_program_already_loaded(tmp_path)
         assert stored(_counting_function([]), "settings") is not first
     finally:
         jax.config.update("jax_compilation_cache_dir", previous)
+
+
+def test_programs_compile_with_the_options_xla_measured_faster_with():
+    """On the CPU, `jit` compiles with XLA's loop emitters (this jaxlib knows the option: a
+    jaxlib without it would fall back to XLA's defaults, and `msckf_jax.core.xla`'s figures
+    would no longer hold), and the program computes what `jax.jit`'s does."""
+    if jax.default_backend() == "cpu":
+        assert dict(compiler_options()) == {"xla_cpu_use_fusion_emitters": False}
+    x = jnp.linspace(-2.0, 2.0, 7)
+    fn = lambda v: jnp.sum(jnp.sin(v) * jnp.exp(v))
+    assert abs(float(jit(fn)(x)) - float(jax.jit(fn)(x))) < 1e-14

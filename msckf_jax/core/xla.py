@@ -1,0 +1,30 @@
+"""`jit`: `jax.jit` with the XLA compiler options the filter's programs are compiled with."""
+
+import functools
+
+import jax
+
+# On a CPU, XLA's loop emitters instead of its MLIR fusion emitters. Measured on a 2-core CPU
+# (jaxlib 0.10.2), in one process against the defaults: `on_frame` compiles in 7.0 s instead
+# of 13.5 s and with 107 MB instead of 580 MB at its peak, the compiled scan of the real
+# tracks in 12.9 s instead of 19.0 s and its NLL gradient in 73 s instead of 96 s, for about
+# the same run time (the scan and the gradient 1-5 % faster, `on_frame` 0-10 % slower).
+_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+@functools.cache
+def compiler_options() -> tuple[tuple[str, object], ...]:
+    """The options (name, value) `jit` passes to XLA: `_CPU_OPTIONS` on the CPU backend when
+    this jaxlib knows them, else none (XLA's defaults)."""
+    if jax.default_backend() != "cpu":
+        return ()
+    try:
+        jax.jit(lambda x: x + 1.0, compiler_options=_CPU_OPTIONS)(0.0)
+    except Exception:  # noqa: BLE001 (an XLA without these options: its defaults)
+        return ()
+    return tuple(_CPU_OPTIONS.items())
+
+
+def jit(fun, **kwargs):
+    """``jax.jit(fun, **kwargs)`` compiled with `compiler_options`."""
+    return jax.jit(fun, compiler_options=dict(compiler_options()) or None, **kwargs)
