@@ -90,7 +90,8 @@ def bench_propagation(config, repeats=200) -> dict:
     chunk = ImuChunk(jnp.asarray(dt), jnp.asarray(rng.normal(size=(K, 3))),
                          jnp.asarray(rng.normal(size=(K, 3)) + [0, 0, 9.81]))
     noise = jax.device_put(config.noise)  # once, as `run_frames` does
-    compile_s, ms = _timed(lambda: filt.propagate(state, chunk, noise), repeats)
+    propagate = jit(filt.propagate)  # with the options `run_frames`'s programs have
+    compile_s, ms = _timed(lambda: propagate(state, chunk, noise), repeats)
     return {"propagate_ms": ms, "propagate_compile_s": compile_s}
 
 
@@ -102,11 +103,12 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
                config.filter.max_slam_features)
     rng = np.random.default_rng(1)
     state = filt.init(nav_state(0.0, [1.0, 0, 0, 0], [1.0, 0, 0], [0, 0, 0]), config.noise)
+    on_frame = jit(filt.on_frame)  # with the options `run_frames`'s programs have
     # fill the window with clones along a line and a table of consistent observations
     for k in range(N):  # the first estimate moved too, as propagation moves it
         nav = state.nav._replace(p_n=jnp.array([0.05 * k, 0, 0]))
         state = state._replace(nav=nav, nav_fej=nav)
-        state = filt.on_frame(state, _plan(k % N, k, F, 0, L), config.noise)[0]
+        state = on_frame(state, _plan(k % N, k, F, 0, L), config.noise)[0]
     if L > 0:  # landmarks anchored in the newest clone, 3-8 m ahead, each with 1 cm^2 / m^2
         lam = np.column_stack([rng.uniform(-0.3, 0.3, (L, 2)), 1 / rng.uniform(3, 8, L)])
         n = state.P.shape[0]
@@ -123,7 +125,7 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
         xy=jnp.asarray(xy), obs=jnp.ones((F, N), bool)))
     plan = _plan(0, N, F, n_features, L)._replace(landmark_seen=jnp.ones(L, bool))
     noise = jax.device_put(config.noise)
-    compile_s, ms = _timed(lambda: filt.on_frame(state, plan, noise), repeats)
+    compile_s, ms = _timed(lambda: on_frame(state, plan, noise), repeats)
     return {"on_frame_ms": ms, "on_frame_compile_s": compile_s, "features": n_features,
             "landmarks": L}
 

@@ -23,7 +23,6 @@ from msckf_jax.core.state import (
 from msckf_jax.core.triangulate import OK
 from msckf_jax.core.update import msckf_update, try_zero_velocity
 from msckf_jax.core.window import clear_rows, marginalize, record_observations
-from msckf_jax.core.xla import jit
 
 
 class FrameStages(NamedTuple):
@@ -128,4 +127,4 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
         return after(state, plan, noise, report._replace(still=still,
                                                          nll=report.nll + zupt_nll))
 
-    return Filter(init, jit(propagate), jit(on_frame), FrameStages(before, update, after))
+    return Filter(init, jax.jit(propagate), jax.jit(on_frame), FrameStages(before, update, after))

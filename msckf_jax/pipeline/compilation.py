@@ -126,20 +126,26 @@ def _class(name: str) -> type:
     return getattr(importlib.import_module(module), qualname)
 
 
+@functools.lru_cache(maxsize=32)
+def _with_options(jitted):
+    return jit(jitted)
+
+
 _LOADED: collections.OrderedDict = collections.OrderedDict()  # (name, key, directory) -> program
 _LOADED_MAX = 16  # a few configurations' programs (an on_frame variant holds ~50 MB)
 
 
 def stored(jitted, key: str):
     """``jitted`` as a `StoredProgram` in the compilation cache's directory when the cache is
-    on (`enable_compilation_cache`), else ``jitted`` itself. The same object for the same
+    on (`enable_compilation_cache`), else ``jitted`` compiled with `msckf_jax.core.xla`'s
+    options (either way the program the online filter runs). The same object for the same
     function name, ``key`` and directory while it is among the last `_LOADED_MAX` asked for,
     so that runs after the first in one process (a benchmark, a sweep) load nothing again
     (loading the six programs of a run took 1 s of the 1.8 s of a second replay of the real
     tracks)."""
     directory = jax.config.jax_compilation_cache_dir
     if directory is None:
-        return jitted
+        return _with_options(jitted)
     index = (getattr(jitted, "__name__", "program"), key, str(directory))
     if index not in _LOADED:
         _LOADED[index] = StoredProgram(jitted, Path(directory) / "exported", key)

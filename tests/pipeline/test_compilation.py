@@ -60,9 +60,16 @@ def test_other_settings_or_shapes_are_traced_and_kept_apart(tmp_path):
 
 
 def test_without_the_compilation_cache_the_function_is_not_stored():
+    """Without the cache: the function itself (with `jit`'s options), one object per function,
+    traced once."""
     assert jax.config.jax_compilation_cache_dir is None
-    jitted = _counting_function([])
-    assert stored(jitted, "settings") is jitted
+    traces = []
+    jitted = _counting_function(traces)
+    program = stored(jitted, "settings")
+    assert stored(jitted, "settings") is program and not isinstance(program, StoredProgram)
+    pair = Pair(jnp.arange(3.0), jnp.ones((2, 2)))
+    assert float(program(pair, 2.0).total) == 7.0 and float(program(pair, 3.0).total) == 7.0
+    assert len(traces) == 1
 
 
 def test_an_unreadable_stored_program_is_traced_again(tmp_path):
