@@ -26,5 +26,26 @@ def compiler_options() -> tuple[tuple[str, object], ...]:
 
 
 def jit(fun, **kwargs):
-    """``jax.jit(fun, **kwargs)`` compiled with `compiler_options`."""
-    return jax.jit(fun, compiler_options=dict(compiler_options()) or None, **kwargs)
+    """``jax.jit(fun, **kwargs)``, compiled with `compiler_options` where it is called at the
+    top level (JAX takes compiler options there only: inside another program, under `vmap` or
+    `grad`, it is the plain `jax.jit`, and the outer program's options apply)."""
+    options = dict(compiler_options())
+    return _TopLevel(fun, options, kwargs) if options else jax.jit(fun, **kwargs)
+
+
+class _TopLevel:
+    """`jit`'s function: ``top`` (with the options) called with concrete arguments, ``plain``
+    with traced ones."""
+
+    def __init__(self, fun, options: dict, kwargs: dict):
+        self.top = jax.jit(fun, compiler_options=options, **kwargs)
+        self.plain = jax.jit(fun, **kwargs)
+        functools.update_wrapper(self, fun)
+
+    def __call__(self, *args, **kwargs):
+        traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs)))
+        return (self.plain if traced else self.top)(*args, **kwargs)
+
+    def _cache_size(self) -> int:
+        """Programs compiled at the top level (one per input signature)."""
+        return self.top._cache_size()

@@ -9,6 +9,7 @@ import numpy as np
 
 from msckf_jax.core.xla import compiler_options, jit
 from msckf_jax.pipeline.compilation import StoredProgram, stored
+from tests.helpers import compiled_variants
 
 
 class Pair(NamedTuple):
@@ -106,9 +107,16 @@ def test_the_same_function_and_settings_get_the_program_already_loaded(tmp_path)
 def test_programs_compile_with_the_options_xla_measured_faster_with():
     """On the CPU, `jit` compiles with XLA's loop emitters (this jaxlib knows the option: a
     jaxlib without it would fall back to XLA's defaults, and `msckf_jax.core.xla`'s figures
-    would no longer hold), and the program computes what `jax.jit`'s does."""
+    would no longer hold); the program computes what `jax.jit`'s does, also called inside
+    another program and under `vmap` (where JAX refuses compiler options)."""
     if jax.default_backend() == "cpu":
         assert dict(compiler_options()) == {"xla_cpu_use_fusion_emitters": False}
     x = jnp.linspace(-2.0, 2.0, 7)
     fn = lambda v: jnp.sum(jnp.sin(v) * jnp.exp(v))
-    assert abs(float(jit(fn)(x)) - float(jax.jit(fn)(x))) < 1e-14
+    program = jit(fn)
+    expected = float(jax.jit(fn)(x))
+    assert abs(float(program(x)) - expected) < 1e-14
+    assert abs(float(jax.jit(lambda v: 2.0 * program(v))(x)) - 2.0 * expected) < 1e-13
+    batch = jax.vmap(program)(jnp.stack([x, -x]))
+    assert abs(float(batch[0]) - expected) < 1e-14 and batch.shape == (2,)
+    assert compiled_variants(program) == 1  # the top-level call's
