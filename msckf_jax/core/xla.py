@@ -38,9 +38,10 @@ class _TopLevel:
     with traced ones."""
 
     def __init__(self, fun, options: dict, kwargs: dict):
+        # its name and docstring, not its attributes (a `vmap` of a `_TopLevel` carries its)
+        functools.update_wrapper(self, fun, updated=())
         self.top = jax.jit(fun, compiler_options=options, **kwargs)
         self.plain = jax.jit(fun, **kwargs)
-        functools.update_wrapper(self, fun)
 
     def __call__(self, *args, **kwargs):
         traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs)))

@@ -120,3 +120,6 @@ def test_programs_compile_with_the_options_xla_measured_faster_with():
     batch = jax.vmap(program)(jnp.stack([x, -x]))
     assert abs(float(batch[0]) - expected) < 1e-14 and batch.shape == (2,)
     assert compiled_variants(program) == 1  # the top-level call's
+    # a `jit` of a `vmap` of a `jit`: batched (the outer took the inner's programs once)
+    batched = jit(jax.vmap(program))(jnp.stack([x, -x]))
+    assert np.abs(np.asarray(batched) - np.asarray(batch)).max() < 1e-14
