@@ -8,7 +8,7 @@ import jax
 # (jaxlib 0.10.2), in one process against the defaults: `on_frame` compiles in 7.0 s instead
 # of 13.5 s and with 107 MB instead of 580 MB at its peak, the compiled scan of the real
 # tracks in 12.9 s instead of 19.0 s and its NLL gradient in 73 s instead of 96 s, for about
-# the same run time (the scan and the gradient 1-5 % faster, `on_frame` 0-10 % slower).
+# the same run time (the scan and the gradient 1-5 % faster, `on_frame` 0-5 % slower).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
