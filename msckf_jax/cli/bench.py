@@ -29,7 +29,7 @@ from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.filter import make_filter
 from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.core.state import FramePlan, ImuChunk, nav_state
-from msckf_jax.core.xla import jit
+from msckf_jax.core.xla import jit, top_level_jit
 from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS, shipped
 from msckf_jax.datasets.euroc import iter_images
 from msckf_jax.datasets.groundtruth import load_groundtruth, poses
@@ -90,7 +90,7 @@ def bench_propagation(config, repeats=200) -> dict:
     chunk = ImuChunk(jnp.asarray(dt), jnp.asarray(rng.normal(size=(K, 3))),
                          jnp.asarray(rng.normal(size=(K, 3)) + [0, 0, 9.81]))
     noise = jax.device_put(config.noise)  # once, as `run_frames` does
-    propagate = jit(filt.propagate)  # with the options `run_frames`'s programs have
+    propagate = top_level_jit(filt.propagate)  # with the options `run_frames`'s programs have
     compile_s, ms = _timed(lambda: propagate(state, chunk, noise), repeats)
     return {"propagate_ms": ms, "propagate_compile_s": compile_s}
 
@@ -103,7 +103,7 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
                config.filter.max_slam_features)
     rng = np.random.default_rng(1)
     state = filt.init(nav_state(0.0, [1.0, 0, 0, 0], [1.0, 0, 0], [0, 0, 0]), config.noise)
-    on_frame = jit(filt.on_frame)  # with the options `run_frames`'s programs have
+    on_frame = top_level_jit(filt.on_frame)  # with the options `run_frames`'s programs have
     # fill the window with clones along a line and a table of consistent observations
     for k in range(N):  # the first estimate moved too, as propagation moves it
         nav = state.nav._replace(p_n=jnp.array([0.05 * k, 0, 0]))

@@ -25,22 +25,27 @@ def compiler_options() -> tuple[tuple[str, object], ...]:
     return tuple(_CPU_OPTIONS.items())
 
 
+def top_level_jit(fun, **kwargs):
+    """``jax.jit(fun, **kwargs)`` with `compiler_options`, for a program only ever called at the
+    top level (the online filter's, once per frame: no look at its arguments)."""
+    return jax.jit(fun, compiler_options=dict(compiler_options()) or None, **kwargs)
+
+
 def jit(fun, **kwargs):
     """``jax.jit(fun, **kwargs)``, compiled with `compiler_options` where it is called at the
     top level (JAX takes compiler options there only: inside another program, under `vmap` or
     `grad`, it is the plain `jax.jit`, and the outer program's options apply)."""
-    options = dict(compiler_options())
-    return _TopLevel(fun, options, kwargs) if options else jax.jit(fun, **kwargs)
+    return _TopLevel(fun, kwargs) if compiler_options() else jax.jit(fun, **kwargs)
 
 
 class _TopLevel:
     """`jit`'s function: ``top`` (with the options) called with concrete arguments, ``plain``
     with traced ones."""
 
-    def __init__(self, fun, options: dict, kwargs: dict):
+    def __init__(self, fun, kwargs: dict):
         # its name and docstring, not its attributes (a `vmap` of a `_TopLevel` carries its)
         functools.update_wrapper(self, fun, updated=())
-        self.top = jax.jit(fun, compiler_options=options, **kwargs)
+        self.top = top_level_jit(fun, **kwargs)
         self.plain = jax.jit(fun, **kwargs)
 
     def __call__(self, *args, **kwargs):

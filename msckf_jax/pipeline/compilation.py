@@ -14,7 +14,7 @@ import jax
 import jaxlib
 import numpy as np
 
-from msckf_jax.core.xla import jit
+from msckf_jax.core.xla import top_level_jit
 
 
 def cache_dir() -> Path:
@@ -110,7 +110,7 @@ class StoredProgram:
         program = self.programs.get(signature)
         if program is None:
             exported = self._load_or_export(args, signature)
-            program = self.programs[signature] = jit(exported.call)
+            program = self.programs[signature] = top_level_jit(exported.call)
         return program(*args)
 
 
@@ -128,7 +128,7 @@ def _class(name: str) -> type:
 
 @functools.lru_cache(maxsize=32)
 def _with_options(jitted):
-    return jit(jitted)
+    return top_level_jit(jitted)
 
 
 _LOADED: collections.OrderedDict = collections.OrderedDict()  # (name, key, directory) -> program
