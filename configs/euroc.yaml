@@ -46,7 +46,7 @@ filter:
   max_clones: 20
   max_features: 200
   max_imu_per_frame: 32
-  max_update_features: 128  # K: updates run 8, 16, 32, 64 or 128 rows, as the count needs
+  max_update_features: 128  # K: features in one update, taken 8 at a time (as many as there are)
   gn_iterations: 8
   min_depth: 0.2            # m
   max_depth: 60.0           # m

@@ -177,7 +177,7 @@ class FilterConfig:
     max_clones: int  # N_max, camera clones in the window
     max_features: int  # F_max, feature tracks per frame
     max_imu_per_frame: int  # IMU intervals between two frames (padding capacity)
-    max_update_features: int  # K, features in one MSCKF update (largest compiled bucket)
+    max_update_features: int  # K, features in one MSCKF update (its rows, 8 at a time)
     gn_iterations: int  # Gauss-Newton iterations of the inverse-depth triangulation
     min_depth: float  # m, nearest accepted feature depth in any observing camera
     max_depth: float  # m, farthest accepted feature depth

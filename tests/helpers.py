@@ -87,11 +87,11 @@ def random_nav(rng):
                      rng.normal(size=3) * 0.1)
 
 
-def window_state(config, rng, N, L=0):
+def window_state(config, rng, N, L=0, F=4):
     """A filter state with ``N`` valid clones along a 1 m line (each its own first estimate:
-    the extrinsic is the identity), ``L`` empty landmark slots and a random, correlated
-    covariance over the IMU and the clones (landmark rows zero)."""
-    state = initial_state(random_nav(rng), config.noise, N, 4, L)
+    the extrinsic is the identity), ``L`` empty landmark slots, ``F`` empty track rows and a
+    random, correlated covariance over the IMU and the clones (landmark rows zero)."""
+    state = initial_state(random_nav(rng), config.noise, N, F, L)
     q_nc = jnp.stack([quat_from_rotvec(jnp.asarray(rng.normal(size=3) * 0.1)) for _ in range(N)])
     p_nc = jnp.asarray(np.linspace(0, 1.0, N)[:, None] * [1.0, 0.2, 0.1])
     n = CORE_DIM + CLONE_DIM * N

@@ -99,8 +99,9 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
     """on_frame (ZUPT check + update of ``n_features`` + marginalize + augment, and with
     landmarks their re-anchoring and an update with every one seen), full window."""
     filt = make_filter(config)
-    N, F, L = (config.filter.max_clones, config.filter.max_features,
-               config.filter.max_slam_features)
+    fcfg = config.filter
+    N, F, L, K = fcfg.max_clones, fcfg.max_features, fcfg.max_slam_features, \
+        fcfg.max_update_features
     rng = np.random.default_rng(1)
     state = filt.init(nav_state(0.0, [1.0, 0, 0, 0], [1.0, 0, 0], [0, 0, 0]), config.noise)
     on_frame = top_level_jit(filt.on_frame)  # with the options `run_frames`'s programs have
@@ -108,7 +109,7 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
     for k in range(N):  # the first estimate moved too, as propagation moves it
         nav = state.nav._replace(p_n=jnp.array([0.05 * k, 0, 0]))
         state = state._replace(nav=nav, nav_fej=nav)
-        state = on_frame(state, _plan(k % N, k, F, 0, L), config.noise)[0]
+        state = on_frame(state, _plan(k % N, k, F, 0, L, K), config.noise)[0]
     if L > 0:  # landmarks anchored in the newest clone, 3-8 m ahead, each with 1 cm^2 / m^2
         lam = np.column_stack([rng.uniform(-0.3, 0.3, (L, 2)), 1 / rng.uniform(3, 8, L)])
         n = state.P.shape[0]
@@ -123,22 +124,24 @@ def bench_on_frame(config, n_features=40, repeats=50) -> dict:
     xy = p_c[..., :2] / p_c[..., 2:3] + rng.normal(size=(F, N, 2)) * 1e-3
     state = state._replace(tracks=state.tracks._replace(
         xy=jnp.asarray(xy), obs=jnp.ones((F, N), bool)))
-    plan = _plan(0, N, F, n_features, L)._replace(landmark_seen=jnp.ones(L, bool))
+    plan = _plan(0, N, F, n_features, L, K)._replace(landmark_seen=jnp.ones(L, bool))
     noise = jax.device_put(config.noise)
     compile_s, ms = _timed(lambda: on_frame(state, plan, noise), repeats)
     return {"on_frame_ms": ms, "on_frame_compile_s": compile_s, "features": n_features,
             "landmarks": L}
 
 
-def _plan(slot, frame, F, n_update, L):
-    rows = np.arange(n_update, dtype=np.int32)
+def _plan(slot, frame, F, n_update, L, K):
+    """The planner's form of a frame that updates rows ``0 .. n_update - 1`` (of ``K``)."""
+    valid = np.arange(K) < n_update
+    rows = np.where(valid, np.arange(K), 0).astype(np.int32)
     return FramePlan(
         slot=jnp.int32(slot), frame=jnp.int32(frame), xy=jnp.zeros((F, 2)),
         seen=jnp.zeros(F, bool), update_rows=jnp.asarray(rows),
-        update_valid=jnp.ones(n_update, bool), clear=jnp.zeros(F, bool).at[rows].set(True),
+        update_valid=jnp.asarray(valid), clear=jnp.zeros(F, bool).at[:n_update].set(True),
         still=jnp.bool_(False), gyro_mean_b=jnp.zeros(3), accel_mean_b=jnp.zeros(3),
-        window_s=jnp.float64(0.0), promote=jnp.zeros(n_update, bool),
-        promote_slot=jnp.zeros(n_update, jnp.int32), landmark_xy=jnp.zeros((L, 2)),
+        window_s=jnp.float64(0.0), promote=jnp.zeros(K, bool),
+        promote_slot=jnp.zeros(K, jnp.int32), landmark_xy=jnp.zeros((L, 2)),
         landmark_seen=jnp.zeros(L, bool), landmark_drop=jnp.zeros(L, bool))
 
 

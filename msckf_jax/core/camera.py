@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from msckf_jax.config import CameraConfig
+from msckf_jax.core.state import float64_array
 
 _EQUI_SERIES_R = 1e-4  # below this radius the equidistant terms use their Taylor series
 _NEWTON_ITERATIONS = 12
@@ -44,8 +45,8 @@ class Camera:
 def camera_from_config(config: CameraConfig) -> Camera:
     """`Camera` (float64) from the configuration's camera section."""
     return Camera(
-        intrinsics=jnp.asarray(np.asarray(config.intrinsics, dtype=np.float64)),
-        distortion=jnp.asarray(np.asarray(config.distortion_coeffs, dtype=np.float64)),
+        intrinsics=float64_array(config.intrinsics),
+        distortion=float64_array(config.distortion_coeffs),
         distortion_model=config.distortion_model,
         resolution=tuple(int(n) for n in config.resolution),
     )

@@ -25,29 +25,19 @@ from msckf_jax.core.update import msckf_update, try_zero_velocity
 from msckf_jax.core.window import clear_rows, marginalize, record_observations
 
 
-class FrameStages(NamedTuple):
-    """``on_frame`` in three (unjitted) stages, so that a caller can vary the update size of
-    the middle one alone (`msckf_jax.pipeline.replay.bucketed_on_frame`):
-    ``before(state, plan, noise) -> (state, still, nll)`` drops lost landmarks and tries the
-    zero-velocity update; ``update(state, plan, noise) -> (state, report)`` is the MSCKF update
-    of the plan's rows and the landmarks they initialize; ``after(state, plan, noise, report)
-    -> (state, report)`` clears the used rows, re-anchors and marginalizes the leaving clone,
-    clones this frame and updates the landmarks it sees."""
-
-    before: callable
-    update: callable
-    after: callable
-
-
 class Filter(NamedTuple):
     """``init(nav, noise, calib=None) -> state`` (``calib``: a `Calibration` to start from,
     default the configured one); ``propagate(state, chunk, noise)``;
-    ``on_frame(state, plan, noise) -> (state, report)`` (jitted), and its `FrameStages`."""
+    ``on_frame(state, plan, noise) -> (state, report)``; all three jitted.
+
+    ``on_frame`` drops lost landmarks and tries the zero-velocity update (``before``), runs
+    the MSCKF update of the plan's rows and initializes the landmarks they promote
+    (``update``), then clears the used rows, re-anchors and marginalizes the leaving clone,
+    clones this frame and updates the landmarks it sees (``after``)."""
 
     init: callable
     propagate: callable
     on_frame: callable
-    stages: FrameStages
 
 
 def make_filter(config: Config) -> Filter:
@@ -86,9 +76,7 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
                                         noise, gravity, fcfg.zupt_noise_multiplier, fcfg.gate),
             lambda s: (s, jnp.bool_(False), jnp.zeros(())), state)
 
-    def update(state: FilterState, plan: FramePlan, noise):
-        if plan.update_rows.shape[0] == 0:
-            return state, empty_report()
+    def fuse(state: FilterState, plan: FramePlan, noise):
         state, rep, points = msckf_update(state, plan.update_rows, plan.update_valid, noise,
                                           fcfg, focal)
         if L > 0:
@@ -105,6 +93,12 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
             dof_all=jnp.sum(jnp.where(triangulated, rep.dof, 0)),
             nll=jnp.sum(rep.nll),
         )
+
+    def update(state: FilterState, plan: FramePlan, noise):
+        if plan.update_rows.shape[0] == 0:
+            return state, empty_report()
+        return jax.lax.cond(jnp.any(plan.update_valid), lambda s: fuse(s, plan, noise),
+                            lambda s: (s, empty_report()), state)  # most frames update nothing
 
     def after(state: FilterState, plan: FramePlan, noise, report: FrameReport):
         state = clear_rows(state, plan.clear)
@@ -127,4 +121,4 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
         return after(state, plan, noise, report._replace(still=still,
                                                          nll=report.nll + zupt_nll))
 
-    return Filter(init, jax.jit(propagate), jax.jit(on_frame), FrameStages(before, update, after))
+    return Filter(jax.jit(init), jax.jit(propagate), jax.jit(on_frame))

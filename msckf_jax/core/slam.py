@@ -156,16 +156,23 @@ def _newest_clone(clones, excluded):
 
 def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej: bool):
     """Delayed initialization of the landmarks ``promote_slot`` (K,) from the update rows where
-    ``promote`` (K,) and the row is usable; anchored in the newest clone. Returns the state."""
+    ``promote`` (K,) and the row is usable; anchored in the newest clone. Returns the state.
+    Each slot first gathers the row it takes (at most one per frame), so the work is per
+    landmark slot, not per update row."""
     c, lm = state.clones, state.landmarks
-    N, L = c.valid.shape[0], lm.valid.shape[0]
+    N, L, K = c.valid.shape[0], lm.valid.shape[0], promote.shape[0]
     anchor, _ = _newest_clone(c, -1)
     q_A, p_A = c.q_nc[anchor], c.p_nc[anchor]
     q_fej, p_fej = first_estimates(c, state.calib)
     q_A_fej, p_A_fej = q_fej[anchor], p_fej[anchor]
     use = promote & points.usable & ~lm.valid[promote_slot]
-    ahead = p_A + quat_to_rot(q_A)[:, 2]  # a finite stand-in for the rows not used
-    p_f, p_lin = (jnp.where(use[:, None], x, ahead) for x in (points.p_f_n, points.p_lin))
+    row = jnp.full(L, K, jnp.int32).at[jnp.where(use, promote_slot, L)].set(
+        jnp.arange(K, dtype=jnp.int32), mode="drop")  # the row each slot takes (K: none)
+    taken = row < K
+    slot_points = jax.tree.map(lambda x: x[jnp.minimum(row, K - 1)], points)
+    ahead = p_A + quat_to_rot(q_A)[:, 2]  # a finite stand-in for the slots not taken
+    p_f, p_lin = (jnp.where(taken[:, None], x, ahead) for x in (slot_points.p_f_n,
+                                                               slot_points.p_lin))
     lam = jax.vmap(lambda p: point_to_anchored(p, q_A, p_A))(p_f)
     # the first estimate and the Jacobians at the point where ``gain`` was taken, so that the
     # unobservable directions of the clones map onto the landmark's (none) exactly
@@ -173,20 +180,15 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     lin_q, lin_p = (q_A_fej, p_A_fej) if fej else (q_A, p_A)
     M_f, M_A = jax.vmap(lambda p: anchored_error_jacobians(p, lin_q, lin_p))(p_lin)
     # dlam = M_f (gain dx_c + w) + M_A dx_A
-    C = jnp.einsum("kij,kjc->kic", M_f, points.gain) + _clone_columns(anchor, M_A, N)
-    Q = jnp.einsum("kij,kjl,kml->kim", M_f, points.cov, M_f)
-    # gather each promoted row into its slot (a slot takes at most one row per frame)
-    into = jax.nn.one_hot(jnp.where(use, promote_slot, L), L, dtype=C.dtype)  # (K, L)
-    taken = jnp.sum(into, axis=0) > 0
-    C_l = jnp.einsum("kl,kic->lic", into, C)
-    Q_l = jnp.einsum("kl,kij->lij", into, Q)
+    C_l = jnp.einsum("lij,ljc->lic", M_f, slot_points.gain) + _clone_columns(anchor, M_A, N)
+    Q_l = jnp.einsum("lij,ljk,lmk->lim", M_f, slot_points.cov, M_f)
     Q_full = jnp.einsum("lij,lm->limj", Q_l, jnp.eye(L)).reshape(LANDMARK_DIM * L, -1)
     P = jax.lax.cond(jnp.any(taken), lambda P: replace_rows(
         P, C_l.reshape(LANDMARK_DIM * L, -1), jnp.repeat(taken, LANDMARK_DIM), Q_full,
         clone_rows(N)), lambda P: P, state.P)
 
     def pick(x, old):
-        return jnp.where(taken[:, None], jnp.einsum("kl,ki->li", into, x), old)
+        return jnp.where(taken[:, None], x, old)
 
     landmarks = LandmarkMap(pick(lam, lm.lam), pick(lam_fej, lm.lam_fej),
                             jnp.where(taken, anchor, lm.anchor), lm.valid | taken)

@@ -19,6 +19,7 @@ a frame), `FramePlan` (the frame's observations and update rows, planned on the 
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -82,10 +83,16 @@ class Calibration(NamedTuple):
     time_offset_s: jnp.ndarray  # () s, t_imu = t_cam + time_offset_s
 
 
+def float64_array(x) -> jax.Array:
+    """``x`` as a float64 JAX array, put on the device as it is (`jax.device_put`; JAX
+    compiles a program per shape for ``jnp.asarray`` of a numpy array, none for this)."""
+    return jax.device_put(np.asarray(x, dtype=np.float64))
+
+
 def calibration(R_bc, p_bc, time_offset_s) -> Calibration:
     """`Calibration` from a rotation matrix, a translation and an offset (float64)."""
-    f64 = lambda x: jnp.asarray(np.asarray(x, dtype=np.float64))  # noqa: E731
-    return Calibration(rot_to_quat(f64(R_bc)), f64(p_bc), f64(time_offset_s))
+    return Calibration(rot_to_quat(jnp.asarray(R_bc, dtype=jnp.float64)),
+                       *map(float64_array, (p_bc, time_offset_s)))
 
 
 class FilterState(NamedTuple):
@@ -111,7 +118,7 @@ class ImuChunk(NamedTuple):
 
 
 class FramePlan(NamedTuple):
-    """Device inputs of one frame (fixed shapes except the bucketed ``update_rows``)."""
+    """Device inputs of one frame (fixed shapes: ``update_rows`` has ``max_update_features``)."""
 
     slot: jnp.ndarray  # () int32, window slot of this frame's clone
     frame: jnp.ndarray  # () int32, frame index
@@ -182,8 +189,7 @@ def calibration_sigma(P) -> jnp.ndarray:
 
 def nav_state(t, q_nb, v_n, p_n, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)) -> NavState:
     """`NavState` from array-likes, in float64."""
-    f64 = lambda x: jnp.asarray(np.asarray(x, dtype=np.float64))  # noqa: E731
-    return NavState(f64(t), f64(q_nb), f64(v_n), f64(p_n), f64(bg_b), f64(ba_b))
+    return NavState(*map(float64_array, (t, q_nb, v_n, p_n, bg_b, ba_b)))
 
 
 def empty_window(max_clones: int) -> CloneWindow:

@@ -40,11 +40,12 @@ from msckf_jax.core.state import (
     clone_rows,
     landmark_rows,
 )
-from msckf_jax.core.triangulate import LOW_PARALLAX, OK, triangulate
+from msckf_jax.core.triangulate import LOW_PARALLAX, OK, TOO_FEW_OBSERVATIONS, triangulate
 
 LOG_2PI = math.log(2.0 * math.pi)
 Z95 = 1.6448536269514722  # standard normal 95 % quantile
 Z975 = 1.959963984540054  # standard normal 97.5 % quantile
+UPDATE_CHUNK = 8  # update rows per step of `msckf_update`'s loop
 MAX_CONDITION = 1e12  # trace(F) trace(F^-1) of a usable feature's F = H_f^T H_f (about
 #                        2 / parallax^2 in rad: 1e4 at 1 deg; 1e12 is a singular F)
 
@@ -213,15 +214,24 @@ def projected_information(terms: NullSpaceTerms, weight):
     return diagonal - jnp.einsum("k,kai,kaj->ij", weight, terms.B, terms.gain)
 
 
-def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
-    """EKF update with the features in table ``rows`` (K,) where ``row_valid``.
+class _Rows(NamedTuple):
+    """What `_feature_rows` finds for a block of update rows, and their summed information."""
 
-    ``pixel_focal``: focal length (px) converting ``noise.pixel_noise`` to normalized units.
-    Returns the corrected state, an `UpdateReport` and the rows' `PointInit`.
-    """
+    report: UpdateReport  # per row
+    p_f_n: jnp.ndarray  # (C, 3) m, the triangulated (or stand-in) points
+    gain: jnp.ndarray  # (C, 3, 6N) `NullSpaceTerms.gain`
+    F_inv: jnp.ndarray  # (C, 3, 3) `NullSpaceTerms.F_inv`
+    A_cc: jnp.ndarray  # (6N, 6N) the rows' weighted projected information
+    b_c: jnp.ndarray  # (6N,) and information vector
+
+
+def _feature_rows(state: FilterState, rows, row_valid, P_cc, poses_lin, sigma2, fcfg,
+                  max_error) -> _Rows:
+    """Triangulation, null-space terms, gate and robust weight of the table rows ``rows``
+    where ``row_valid``, all against the prior ``P_cc`` (so that blocks of rows are
+    independent); ``poses_lin``: the clones' poses the Jacobians are taken at."""
     c, tab = state.clones, state.tracks
     xy, obs = tab.xy[rows], tab.obs[rows] & row_valid[:, None]
-    max_error = fcfg.max_reprojection_px / pixel_focal
     tri = jax.vmap(lambda a, o: triangulate(a, o, c.frame, c.q_nc, c.p_nc, c.valid, fcfg,
                                             max_error))(xy, obs)
     usable = (tri.status == OK) & row_valid
@@ -229,22 +239,14 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     axis_n = quat_to_rot(c.q_nc[tri.anchor])[:, :, 2]
     p_f_n = jnp.where(usable[:, None], tri.p_f_n, c.p_nc[tri.anchor] + axis_n)
     obs = obs & usable[:, None]
+    blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, *poses_lin))(p_f_n, xy, obs)
     if fcfg.fej:  # Jacobians at the clones' first estimates, residuals at the estimates
-        q_fej, p_fej = first_estimates(c, state.calib)
-        blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, q_fej, p_fej))(
-            p_f_n, xy, obs)
         blocks = blocks._replace(r=jax.vmap(
             lambda p, a, o: feature_residuals(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy, obs))
-    else:
-        blocks = jax.vmap(lambda p, a, o: feature_blocks(p, a, o, c.q_nc, c.p_nc))(p_f_n, xy,
-                                                                                    obs)
     # an unusable feature has H_f = 0, whose F = H_f^T H_f is singular (NaN, also in gradients):
     # give it a full-rank stand-in; its weight, NIS and log det are masked, so no result changes
     stand_in = jnp.zeros(blocks.H_f.shape[1:]).at[0, :, :2].set(jnp.eye(2)).at[1, 0, 2].set(1.0)
     blocks = blocks._replace(H_f=jnp.where(usable[:, None, None, None], blocks.H_f, stand_in))
-    sigma2 = (noise.pixel_noise / pixel_focal) ** 2
-    window = clone_rows(c.valid.shape[0])
-    P_cc = state.P[window, window]
     terms = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
     # a feature with no parallax at the Jacobians' poses (the first estimates, with FEJ) has a
     # singular F: unusable, its terms zeroed (a weight of 0 times NaN reaches every sum)
@@ -260,16 +262,68 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     threshold = chi2_quantile_95(dof)
     accepted = usable & (nis < threshold)
     weight = jnp.where(usable, robust_weight(nis, threshold, fcfg.gate), 0.0) / sigma2
-    A_cc = projected_information(terms, weight)
-    b_c = jnp.einsum("k,ki->i", weight, terms.vec)
-    state, dx = _information_update(state, A_cc, b_c)
     # log det over the 2M - 3 observed dimensions: drop the unobserved slots' sigma2 eigenvalues
     logdet = terms.logdet - (2 * c.valid.shape[0] - 3 - dof) * jnp.log(sigma2)
-    points = PointInit(p_f_n - terms.gain @ dx[window], p_f_n, terms.gain,
-                       sigma2 * terms.F_inv, accepted)
     nll = jnp.where(usable, robust_nll(nis, logdet, dof), 0.0)
-    return state, UpdateReport(status, accepted, jnp.where(usable, nis, 0.0), dof,
-                               nll), points
+    report = UpdateReport(status, accepted, jnp.where(usable, nis, 0.0), dof, nll)
+    return _Rows(report, p_f_n, terms.gain, terms.F_inv, projected_information(terms, weight),
+                 jnp.einsum("k,ki->i", weight, terms.vec))
+
+
+def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
+    """EKF update with the features in table ``rows`` (K,) where ``row_valid``.
+
+    The rows are taken `UPDATE_CHUNK` at a time (`_feature_rows`, in a loop that skips a block
+    without a valid row), their information summed, and the state updated once: one compiled
+    program serves any number of features, at the cost of the blocks they fill.
+    ``pixel_focal``: focal length (px) converting ``noise.pixel_noise`` to normalized units.
+    Returns the corrected state, an `UpdateReport` and the rows' `PointInit`.
+    """
+    c = state.clones
+    K = rows.shape[0]
+    size = min(UPDATE_CHUNK, K)
+    blocks = -(-K // size)
+    rows = jnp.pad(rows, (0, blocks * size - K))
+    row_valid = jnp.pad(row_valid, (0, blocks * size - K))
+    sigma2 = (noise.pixel_noise / pixel_focal) ** 2
+    window = clone_rows(c.valid.shape[0])
+    P_cc = state.P[window, window]
+    poses_lin = first_estimates(c, state.calib) if fcfg.fej else (c.q_nc, c.p_nc)
+
+    def block(i):
+        return _feature_rows(state, jax.lax.dynamic_slice_in_dim(rows, i * size, size),
+                             jax.lax.dynamic_slice_in_dim(row_valid, i * size, size), P_cc,
+                             poses_lin, sigma2, fcfg, fcfg.max_reprojection_px / pixel_focal)
+
+    def per_row(found: _Rows):
+        return found.report, found.p_f_n, found.gain, found.F_inv
+
+    if blocks == 1:
+        found = block(0)
+        (report, p_f_n, gain, F_inv), A_cc, b_c = per_row(found), found.A_cc, found.b_c
+    else:
+        # a block without a valid row: what its rows would report (no observation: 2 x 0 - 3
+        # degrees of freedom), no information
+        skipped = jax.tree.map(jnp.zeros_like, jax.eval_shape(block, 0))
+        skipped = skipped._replace(report=skipped.report._replace(
+            status=jnp.full_like(skipped.report.status, TOO_FEW_OBSERVATIONS),
+            dof=jnp.full_like(skipped.report.dof, -3)))
+
+        def body(i, carry):
+            rows_found, A_cc, b_c = carry
+            found = jax.lax.cond(jnp.any(jax.lax.dynamic_slice_in_dim(row_valid, i * size, size)),
+                                 block, lambda _: skipped, i)
+            rows_found = jax.tree.map(
+                lambda buf, x: jax.lax.dynamic_update_slice_in_dim(buf, x, i * size, 0),
+                rows_found, per_row(found))
+            return rows_found, A_cc + found.A_cc, b_c + found.b_c
+
+        start = jax.tree.map(lambda x: jnp.concatenate([x] * blocks), per_row(skipped))
+        (report, p_f_n, gain, F_inv), A_cc, b_c = jax.lax.fori_loop(
+            0, blocks, body, (start, skipped.A_cc, skipped.b_c))
+    state, dx = _information_update(state, A_cc, b_c)
+    points = PointInit(p_f_n - gain @ dx[window], p_f_n, gain, sigma2 * F_inv, report.accepted)
+    return state, *jax.tree.map(lambda x: x[:K], (report, points))
 
 
 def _information_update(state: FilterState, A_cc, b_c):

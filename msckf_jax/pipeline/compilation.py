@@ -132,7 +132,7 @@ def _with_options(jitted):
 
 
 _LOADED: collections.OrderedDict = collections.OrderedDict()  # (name, key, directory) -> program
-_LOADED_MAX = 16  # a few configurations' programs (an on_frame variant holds ~50 MB)
+_LOADED_MAX = 16  # a few configurations' programs (an on_frame program holds ~100 MB)
 
 
 def stored(jitted, key: str):

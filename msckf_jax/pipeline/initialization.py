@@ -11,6 +11,7 @@ vehicle standing still does not count as motion.
 
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from msckf_jax.config import Config
@@ -22,6 +23,12 @@ from msckf_jax.errors import InputError, NotInitializedError, NotStillError
 from msckf_jax.pipeline.dynamic_init import DynamicInit, dynamic_initialize
 
 STILLNESS_BLOCK_S = 0.1
+
+
+@jax.jit  # one program, not one per operation
+def _level_quaternion(accel_b):
+    """``q_nb`` (4,) of the level attitude, zero yaw, under the mean specific force ``accel_b``."""
+    return rot_to_quat(level_rotation(accel_b))
 
 
 def static_initialize(imu_t, gyro_b, accel_b, t_end: float, init_config) -> NavState:
@@ -48,7 +55,7 @@ def static_initialize(imu_t, gyro_b, accel_b, t_end: float, init_config) -> NavS
             f"[{t_end - init_config.duration_s:.3f}, {t_end:.3f}] s "
             f"(gyro std {gyro_std:.4f} rad/s, limit {init_config.max_gyro_std}; "
             f"accel std {accel_std:.4f} m/s^2, limit {init_config.max_accel_std})")
-    q_nb = np.asarray(rot_to_quat(level_rotation(accel.mean(axis=0))))
+    q_nb = np.asarray(_level_quaternion(accel.mean(axis=0)))
     return nav_state(t_end, q_nb, np.zeros(3), np.zeros(3), gyro.mean(axis=0), np.zeros(3))
 
 

@@ -139,9 +139,9 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     fcfg = config.filter
     filt = make_filter(config)
     key = repr((config.camera, config.imu, config.calibration, fcfg))  # what filt closes over
-    step, on_frame, output = (stored(f, key) for f in (filt.propagate, filt.on_frame,
-                                                        frame_output))
-    state, plans = filt.init(nav0, noise), planner_for(config)
+    init, step, on_frame, output = (stored(f, key) for f in (filt.init, filt.propagate,
+                                                              filt.on_frame, frame_output))
+    state, plans = init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
     log = _FrameLog(fcfg, jax.device_get(nav0), progress)
     t_now = float(nav0.t)
@@ -171,7 +171,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             restart = log.good_nav if diverged.kind.restart_from_previous_frame else nav
             warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
                  "reset")
-            reset = filt.init(restart, noise), planner_for(config)
+            reset = init(restart, noise), planner_for(config)
             nav, P_core, _, calib_now = jax.device_get(output(reset[0]))
         log.keep(t_frame, nav, P_core, points, calib_now, report)
         return reset
@@ -195,7 +195,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                      f"imu.max_bridge_s = {config.imu.max_bridge_s} s: the filter restarts "
                      "after it")
                 nav = jax.device_get(propagate(state, t_now, t_gap).nav)
-                state = filt.init(nav._replace(t=t_end), noise, state.calib)
+                state = init(nav._replace(t=t_end), noise, state.calib)
                 plans, log.gated_streak = planner_for(config), 0
                 t_now, log.restarts = t_end, log.restarts + 1
             if t_frame < t_now:

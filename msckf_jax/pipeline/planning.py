@@ -48,17 +48,6 @@ class PlanStats(NamedTuple):
     promoted: int  # tracks promoted to landmarks
 
 
-def bucket_size(n: int, max_update: int) -> int:
-    """Compiled update size for ``n`` features: 0, else the smallest of 8, 16, 32, ... that
-    holds them, at most ``max_update``."""
-    return 0 if n == 0 else min(max_update, max(8, 1 << (n - 1).bit_length()))
-
-
-def bucket_sizes(max_update: int) -> list[int]:
-    """Every size `bucket_size` returns for ``max_update``: each one a compiled variant."""
-    return sorted({bucket_size(n, max_update) for n in range(max_update + 1)})
-
-
 class ImuWindow(NamedTuple):
     """Mean IMU measurements over the zero-motion window before a frame."""
 
@@ -135,11 +124,11 @@ class TrackPlanner:
         spill = usable[self.K:]  # over this frame's capacity
         usable = usable[: self.K]
         deferred = {r for r in spill if r not in lost}  # still tracked: kept for a later update
-        K = bucket_size(len(usable), self.K)
-        rows = np.zeros(K, dtype=np.int32)
+        # always K rows, one compiled shape (the update skips the blocks without a valid row)
+        rows = np.zeros(self.K, dtype=np.int32)
         rows[: len(usable)] = usable
-        valid = np.arange(K) < len(usable)
-        promote, promote_slot = np.zeros(K, dtype=bool), np.zeros(K, dtype=np.int32)
+        valid = np.arange(self.K) < len(usable)
+        promote, promote_slot = np.zeros(self.K, dtype=bool), np.zeros(self.K, dtype=np.int32)
         id_of_row = {r: i for i, r in self.row_of_id.items()}
         promoted = []
         for k, r in enumerate(usable):

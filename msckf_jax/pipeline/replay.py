@@ -2,9 +2,8 @@
 
 `prepare` (host side) cuts the IMU into one chunk per frame, as wide as the busiest frame
 needs (at most ``filter.max_imu_per_frame`` intervals), and plans every frame's update with
-`TrackPlanner`, padding the update rows to the largest update bucket the sequence needs (padded
-rows are invalid, hence masked, so the numbers equal the bucketed step-by-step filter of
-`online.run_tracks`). `replay` runs propagate + on_frame over all frames in one compiled
+`TrackPlanner` (the same plans as the step-by-step filter of `online.run_tracks`, so the same
+numbers). `replay` runs propagate + on_frame over all frames in one compiled
 program (one compilation per sequence shape); its scan body is rematerialized
 (`jax.checkpoint`) so that a gradient stores only the per-frame filter state. Unlike
 `online.run_frames` there is no divergence detection or reset: a diverged replay stays
@@ -30,11 +29,11 @@ from msckf_jax.core.state import (
     NavState,
     calibration_sigma,
 )
+from msckf_jax.core.update import UPDATE_CHUNK
 from msckf_jax.core.xla import jit
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.pipeline.planning import (
-    bucket_sizes,
     frame_chunks,
     frames_by_index,
     imu_frame_times,
@@ -98,17 +97,13 @@ def _map_update_fields(plan: FramePlan, fn) -> FramePlan:
     return plan._replace(**{name: fn(getattr(plan, name)) for name in UPDATE_FIELDS})
 
 
-def pad_plan(plan: FramePlan, K: int) -> FramePlan:
-    """``plan`` with its bucketed update rows padded to ``K`` (padded rows are invalid)."""
-    return _map_update_fields(plan, lambda x: np.pad(x, (0, K - x.shape[0])))
-
-
 def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequence:
     """Host side: the frames at or after ``nav0.t`` as a `PaddedSequence` (the same chunks and
     plans as `online.run_tracks`). Each frame's chunk has as many intervals as the busiest
     frame needs (at most ``filter.max_imu_per_frame``), each plan as many update rows as the
-    largest update bucket used. Padding intervals (``dt = 0``) are exact identities and padded
-    rows are invalid, so the widths change no number (`pad_sequence`)."""
+    busiest frame uses, in whole blocks of the update's loop (`UPDATE_CHUNK`). Padding
+    intervals (``dt = 0``) are exact identities and the rows cut off or padded invalid, so
+    the widths change no number (`pad_sequence`)."""
     fcfg = config.filter
     frames = frames_by_index(tracks)
     imu = tracks.imu()
@@ -125,9 +120,10 @@ def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequ
         t_prev = t_frame
     imu_capacity = max(int(np.count_nonzero(np.asarray(c.dt))) for c in chunks) or 1
     chunks = [ImuChunk(*(x[:imu_capacity] for x in c)) for c in chunks]
-    K = max(len(p.update_rows) for p in plans)
-    return PaddedSequence(jnp.asarray(frame_t[first:]), stack(chunks),
-                          stack([pad_plan(p, K) for p in plans]))
+    busiest = max(int(np.count_nonzero(p.update_valid)) for p in plans)  # rows valid first
+    width = UPDATE_CHUNK * max(1, -(-busiest // UPDATE_CHUNK))
+    plans = [_map_update_fields(p, lambda x: x[:width]) for p in plans]
+    return PaddedSequence(jnp.asarray(frame_t[first:]), stack(chunks), stack(plans))
 
 
 def pad_sequence(padded: PaddedSequence, imu_capacity: int, update_capacity: int):
@@ -167,49 +163,20 @@ def replay(noise, padded: PaddedSequence, nav0: NavState, config: Config) -> Rep
     return replay_program(config)(noise, padded, nav0)
 
 
-def replay_program(config: Config, bucketed: bool = True):
+def replay_program(config: Config):
     """The jitted ``(noise, padded, nav0) -> ReplayResult`` for the static settings of
-    ``config``; cached, and compiled once per sequence shape. ``bucketed``: each frame runs the
-    update size of the step-by-step filter (`bucketed_on_frame`); else always all the padded
-    rows (the same numbers up to rounding; what a `vmap` runs cheapest, as it would run every
-    bucket)."""
-    return _replay_program(make_filter(config), bucketed)
-
-
-def bucketed_on_frame(filt: Filter, K: int):
-    """``on_frame`` on a plan padded to ``K`` rows whose update stage runs the size
-    `bucket_size` picks (via `lax.switch`; the other stages once): the step-by-step filter's
-    code path, at its cost. Under `vmap` every branch runs."""
-    sizes = bucket_sizes(K)
-    before, update, after = filt.stages
-
-    def branch(size):
-        return lambda state, plan, noise: update(
-            state, _map_update_fields(plan, lambda x: x[:size]), noise)
-
-    def on_frame(state, plan: FramePlan, noise):
-        state, still, zupt_nll = before(state, plan, noise)
-        n = jnp.sum(plan.update_valid)
-        index = jnp.searchsorted(jnp.asarray(sizes), n)  # the smallest size >= n
-        state, report = jax.lax.switch(index, [branch(size) for size in sizes], state, plan,
-                                       noise)
-        return after(state, plan, noise, report._replace(still=still,
-                                                         nll=report.nll + zupt_nll))
-
-    return on_frame
+    ``config``; cached, and compiled once per sequence shape."""
+    return _replay_program(make_filter(config))
 
 
 @functools.lru_cache(maxsize=8)
-def _replay_program(filt: Filter, bucketed: bool):
+def _replay_program(filt: Filter):
     def run(noise, padded: PaddedSequence, nav0: NavState) -> ReplayResult:
-        K = padded.plan.update_rows.shape[-1]  # static: one compilation per padded width
-        on_frame = bucketed_on_frame(filt, K) if bucketed else filt.on_frame
-
         @jax.checkpoint
         def body(state, frame):
             chunk, plan = frame
             state = filt.propagate(state, chunk, noise)
-            state, report = on_frame(state, plan, noise)
+            state, report = filt.on_frame(state, plan, noise)
             nav = state.nav
             return state, ReplayResult(nav.p_n, nav.q_nb, nav.v_n,
                                        state.P[:IMU_DIM, :IMU_DIM], report, state.calib,
@@ -230,8 +197,8 @@ def replay_batch(noise, padded: PaddedSequence, nav0: NavState, config: Config,
     By default, with accelerators (GPUs), one `vmap`ped program whose batch (the runs, else
     the parameter sets) is split over them with `jax.sharding`, padded to a multiple of their
     number. On a CPU the runs and sets are replayed one after another with `replay`'s
-    bucketed program instead (the same numbers; 1.6x faster there, as `vmap` runs every
-    update bucket and all padded rows). Given ``devices``, the vmapped program runs on them
+    program instead (the same numbers; faster there, as under `vmap` the update computes
+    every block of rows, valid or not). Given ``devices``, the vmapped program runs on them
     (one runs it whole). Forced host devices (``--xla_force_host_platform_device_count``)
     share one thread pool with the LAPACK kernels, which wedges it (the program hangs on a
     2-core machine); on CPUs split batches over processes instead (`msckf-jax sweep`)."""
@@ -286,7 +253,7 @@ def shard_batch(tree, devices):
 
 @functools.lru_cache(maxsize=8)
 def _batch_program(filt: Filter, runs: bool, params: bool):
-    fn = _replay_program(filt, False)
+    fn = _replay_program(filt)
     if runs:
         fn = jax.vmap(fn, in_axes=(None, 0, 0))
     if params:

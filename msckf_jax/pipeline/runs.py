@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import numpy as np
 import yaml
 from tqdm import tqdm
@@ -163,7 +164,7 @@ def write_calibration(result: RunResult, path) -> None:
     their final std (the configured values, std 0, where not estimated)."""
     cal, sigma = result.calib, result.calib_sigma
     T = np.eye(4)
-    T[:3, :3] = np.asarray(quat_to_rot(cal.q_bc[-1]))
+    T[:3, :3] = np.asarray(jax.jit(quat_to_rot)(cal.q_bc[-1]))  # one program, not one per op
     T[:3, 3] = cal.p_bc[-1]
     data = {
         "T_body_cam": [[float(x) for x in row] for row in T],

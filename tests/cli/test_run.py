@@ -195,7 +195,9 @@ def test_divergence_detection(config):
 def test_second_run_compiles_nothing(asl, tmp_path):
     """With the persistent compilation cache (the default), a second ``msckf-jax run`` of the
     same input, in a new process, adds no compiled program to the cache, traces none of the
-    filter's functions (their stored programs are used) and gives the same trajectory."""
+    filter's functions (their stored programs are used), loads hardly any other program (the
+    host builds its arrays with no JAX operation: each would be a program, about 1.5 MB
+    loaded) and gives the same trajectory."""
     cache = tmp_path / "cache"
     env = {**os.environ, "MSCKF_JAX_CACHE_DIR": str(cache), "JAX_LOG_COMPILES": "1"}
 
@@ -213,5 +215,8 @@ def test_second_run_compiles_nothing(asl, tmp_path):
     assert second == first
     for name in stored:
         assert f"Finished tracing {name} " not in log
+    loaded = log.count("Persistent compilation cache hit")
+    programs = sum(name.endswith(".bin") for name in first)  # one per stored signature
+    assert programs <= loaded <= programs + 3  # + the XLA option probe and two start-up helpers
     assert (tmp_path / "a" / "trajectory.txt").read_text() == (
         tmp_path / "b" / "trajectory.txt").read_text()

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from msckf_jax.core import update
 from msckf_jax.core.geometry import quat_from_rotvec, quat_mul, quat_to_rot
 from msckf_jax.core.state import (
     BA,
@@ -22,6 +23,7 @@ from msckf_jax.core.state import (
 )
 from msckf_jax.core.triangulate import LOW_PARALLAX, OK
 from msckf_jax.core.update import (
+    UPDATE_CHUNK,
     _information_update,
     _null_space_terms,
     apply_correction,
@@ -230,3 +232,37 @@ def test_a_feature_without_parallax_at_the_first_estimates_is_left_out(config):
     assert np.abs(np.asarray(out.P - alone.P)).max() < 1e-15
     assert np.abs(np.asarray(out.nav.p_n - alone.nav.p_n)).max() < 1e-15
     assert float(rep.nll[1]) == float(rep1.nll[1]) and float(rep.nll[0]) == 0.0
+
+
+def test_the_update_of_many_features_in_blocks_equals_one_block(config, monkeypatch):
+    """20 features in 32 rows (row 5 and rows 20-31 invalid: a block of the loop with none
+    valid is skipped): the same update, report and points as all rows in one block."""
+    rng = np.random.default_rng(3)
+    N, F, focal = 6, 24, 458.0
+    fcfg = dataclasses.replace(config.filter, fej=True)
+    state = window_state(config, rng, N, F=F)
+    c, tab = state.clones, state.tracks
+    for k in range(20):
+        p_f = rng.uniform([-1.0, -1.0, 3.0], [1.0, 1.0, 6.0])
+        p_c = np.einsum("iba,ib->ia", np.asarray(quat_to_rot(c.q_nc)), p_f - c.p_nc)
+        xy = p_c[:, :2] / p_c[:, 2:] + rng.normal(size=(N, 2)) / focal
+        tab = tab._replace(xy=tab.xy.at[k].set(jnp.asarray(xy)), obs=tab.obs.at[k].set(True))
+    state = state._replace(tracks=tab)
+    rows = jnp.asarray(np.where(np.arange(32) < 20, np.arange(32), 0), jnp.int32)
+    valid = jnp.asarray((np.arange(32) < 20) & (np.arange(32) != 5))
+    blocks = msckf_update(state, rows, valid, config.noise, fcfg, focal)
+    assert UPDATE_CHUNK < 20
+    monkeypatch.setattr(update, "UPDATE_CHUNK", 32)
+    whole = msckf_update(state, rows, valid, config.noise, fcfg, focal)
+    (out, rep, points), (ref, rep_ref, points_ref) = blocks, whole
+    assert int(rep.accepted.sum()) >= 15 and not bool(rep.accepted[5])
+    assert np.abs(np.asarray(out.P - ref.P)).max() < 1e-12 * np.abs(np.asarray(ref.P)).max()
+    for a, b in ((out.nav.p_n, ref.nav.p_n), (out.clones.p_nc, ref.clones.p_nc)):
+        assert np.abs(np.asarray(a - b)).max() < 1e-12
+    for name in ("status", "accepted", "dof"):
+        assert np.array_equal(np.asarray(getattr(rep, name)), np.asarray(getattr(rep_ref, name)))
+    np.testing.assert_allclose(np.asarray(rep.nis), np.asarray(rep_ref.nis), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(rep.nll), np.asarray(rep_ref.nll), rtol=1e-9)
+    for a, b in zip(points, points_ref):  # of the rows asked for (the others are stand-ins)
+        np.testing.assert_allclose(np.asarray(a)[valid], np.asarray(b)[valid], rtol=1e-9,
+                                   atol=1e-12)

@@ -34,7 +34,7 @@ def assert_same(batched, single):
 @pytest.mark.parametrize("devices", [None, "cpu"], ids=["default", "vmapped"])
 def test_batch_over_runs_equals_single_replays(batch, config, devices):
     """By default on this CPU the runs one after another; given the device, one vmapped
-    program (every update bucket, all padded rows: the same numbers to 1e-9)."""
+    program (every block of update rows, valid or not: the same numbers to 1e-9)."""
     devices = None if devices is None else jax.devices("cpu")[:1]
     out = replay_batch(config.noise, batch.padded, batch.nav0, config, devices=devices)
     assert out.p_n.shape[:2] == batch.padded.t.shape

@@ -10,12 +10,14 @@ from msckf_jax import cli
 from msckf_jax.config import with_filter
 from msckf_jax.core.filter import make_filter
 from msckf_jax.core.state import POS
+from msckf_jax.core.update import UPDATE_CHUNK
 from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS
 from msckf_jax.datasets.groundtruth import poses
+from msckf_jax.pipeline.compilation import stored
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_frames, run_tracks
-from msckf_jax.pipeline.planning import bucket_sizes, frames_by_index, imu_frame_times
+from msckf_jax.pipeline.planning import frames_by_index, imu_frame_times
 from tests.helpers import compiled_variants
 
 
@@ -55,14 +57,18 @@ def test_still_start_is_held(v101_run, v101_groundtruth):
     assert drift < 0.05
 
 
-def test_bounded_compiled_variants(v101_run, v101_tracks, v101_groundtruth, config):
-    """At most one on_frame variant per update bucket (0, 8, 16, ..., K); a second run compiles
-    nothing."""
+def test_one_on_frame_program_for_every_update_size(v101_run, v101_tracks, v101_groundtruth,
+                                                    config):
+    """The run's frames update from 0 to over 8 features (more than one block of the update's
+    loop) with one compiled on_frame program; a second run compiles nothing."""
     filt = make_filter(config)
-    sizes = (compiled_variants(filt.propagate), compiled_variants(filt.on_frame))
-    assert sizes[1] <= len(bucket_sizes(config.filter.max_update_features)) == 6
+    programs = [stored(f, "") for f in (filt.propagate, filt.on_frame)]  # the cache is off
+    sizes = [compiled_variants(p) for p in programs]
+    assert sizes[1] == 1
+    used = v101_run.reports.used + v101_run.reports.gated + v101_run.reports.failed
+    assert used.min() == 0 and used.max() > UPDATE_CHUNK
     run_tracks(v101_tracks, config, nav_state_at(v101_groundtruth, float(v101_tracks.frame_t[0])))
-    assert (compiled_variants(filt.propagate), compiled_variants(filt.on_frame)) == sizes
+    assert [compiled_variants(p) for p in programs] == sizes
 
 
 def test_replay_command_writes_outputs(tmp_path, capsys):
