@@ -98,7 +98,7 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
         if plan.update_rows.shape[0] == 0:
             return state, empty_report()
         return jax.lax.cond(jnp.any(plan.update_valid), lambda s: fuse(s, plan, noise),
-                            lambda s: (s, empty_report()), state)  # most frames update nothing
+                            lambda s: (s, empty_report()), state)  # no valid row: no update
 
     def after(state: FilterState, plan: FramePlan, noise, report: FrameReport):
         state = clear_rows(state, plan.clear)
