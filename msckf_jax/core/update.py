@@ -298,29 +298,25 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     def per_row(found: _Rows):
         return found.report, found.p_f_n, found.gain, found.F_inv
 
-    if blocks == 1:
-        found = block(0)
-        (report, p_f_n, gain, F_inv), A_cc, b_c = per_row(found), found.A_cc, found.b_c
-    else:
-        # a block without a valid row: what its rows would report (no observation: 2 x 0 - 3
-        # degrees of freedom), no information
-        skipped = jax.tree.map(jnp.zeros_like, jax.eval_shape(block, 0))
-        skipped = skipped._replace(report=skipped.report._replace(
-            status=jnp.full_like(skipped.report.status, TOO_FEW_OBSERVATIONS),
-            dof=jnp.full_like(skipped.report.dof, -3)))
+    # a block without a valid row: what its rows would report (no observation: 2 x 0 - 3
+    # degrees of freedom), no information
+    skipped = jax.tree.map(jnp.zeros_like, jax.eval_shape(block, 0))
+    skipped = skipped._replace(report=skipped.report._replace(
+        status=jnp.full_like(skipped.report.status, TOO_FEW_OBSERVATIONS),
+        dof=jnp.full_like(skipped.report.dof, -3)))
 
-        def body(i, carry):
-            rows_found, A_cc, b_c = carry
-            found = jax.lax.cond(jnp.any(jax.lax.dynamic_slice_in_dim(row_valid, i * size, size)),
-                                 block, lambda _: skipped, i)
-            rows_found = jax.tree.map(
-                lambda buf, x: jax.lax.dynamic_update_slice_in_dim(buf, x, i * size, 0),
-                rows_found, per_row(found))
-            return rows_found, A_cc + found.A_cc, b_c + found.b_c
+    def body(i, carry):
+        rows_found, A_cc, b_c = carry
+        found = jax.lax.cond(jnp.any(jax.lax.dynamic_slice_in_dim(row_valid, i * size, size)),
+                             block, lambda _: skipped, i)
+        rows_found = jax.tree.map(
+            lambda buf, x: jax.lax.dynamic_update_slice_in_dim(buf, x, i * size, 0),
+            rows_found, per_row(found))
+        return rows_found, A_cc + found.A_cc, b_c + found.b_c
 
-        start = jax.tree.map(lambda x: jnp.concatenate([x] * blocks), per_row(skipped))
-        (report, p_f_n, gain, F_inv), A_cc, b_c = jax.lax.fori_loop(
-            0, blocks, body, (start, skipped.A_cc, skipped.b_c))
+    start = jax.tree.map(lambda x: jnp.concatenate([x] * blocks), per_row(skipped))
+    (report, p_f_n, gain, F_inv), A_cc, b_c = jax.lax.fori_loop(
+        0, blocks, body, (start, skipped.A_cc, skipped.b_c))
     state, dx = _information_update(state, A_cc, b_c)
     points = PointInit(p_f_n - gain @ dx[window], p_f_n, gain, sigma2 * F_inv, report.accepted)
     return state, *jax.tree.map(lambda x: x[:K], (report, points))
