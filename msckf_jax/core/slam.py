@@ -30,7 +30,6 @@ from msckf_jax.core.geometry import quat_to_rot, skew
 from msckf_jax.core.linalg import inv_spd
 from msckf_jax.core.state import (
     CLONE_DIM,
-    CORE_DIM,
     LANDMARK_DIM,
     FilterState,
     LandmarkMap,
@@ -120,15 +119,15 @@ def landmark_blocks(xy, lam, q_nA, p_nA, q_nc, p_nc) -> LandmarkBlocks:
                           -H_p @ D_lam)
 
 
-def replace_rows(P, G, mask, Q, cols: slice):
-    """``T P T^T + Q``: ``T`` is the identity except the landmark rows where ``mask`` (3L,),
-    which are ``G`` (3L x c) on the covariance columns ``cols`` (c of them) and zero elsewhere;
-    ``Q`` (3L x 3L) is added where both rows are masked. Costs two (3L x c x n) products, not a
-    dense ``T P T^T``."""
-    start = P.shape[0] - G.shape[0]
+def replace_rows(P, transformed, mask, Q):
+    """``T P T^T + Q``: ``T`` is the identity except the landmark rows where ``mask`` (3L,);
+    ``transformed(M)`` gives those rows of ``T M`` (3L x n) for a matrix ``M`` (n x n); ``Q``
+    (3L x 3L) is added where both rows are masked. Costs two row transforms, not a dense
+    ``T P T^T``."""
+    start = P.shape[0] - mask.shape[0]
     m = mask[:, None]
-    X = P.at[start:, :].set(jnp.where(m, G @ P[cols, :], P[start:, :]))
-    Y = X.at[:, start:].set(jnp.where(m.T, X[:, cols] @ G.T, X[:, start:]))
+    X = P.at[start:, :].set(jnp.where(m, transformed(P), P[start:, :]))
+    Y = X.at[:, start:].set(jnp.where(m.T, transformed(X.T).T, X[:, start:]))
     Y = Y.at[start:, start:].add(jnp.where(m & m.T, Q, 0.0))
     return 0.5 * (Y + Y.T)
 
@@ -138,12 +137,6 @@ def _clone_columns(slots, blocks, N: int):
     one_hot = jax.nn.one_hot(slots, N, dtype=blocks.dtype)
     return jnp.einsum("...n,...kc->...knc", one_hot, blocks).reshape(
         blocks.shape[:-1] + (CLONE_DIM * N,))
-
-
-def _landmark_columns(blocks, L: int):
-    """(L, k, 3L): landmark ``l``'s (k x 3) block of ``blocks`` (L, k, 3) in its own columns."""
-    return jnp.einsum("lm,lkc->lkmc", jnp.eye(L, dtype=blocks.dtype), blocks).reshape(
-        blocks.shape[0], blocks.shape[1], LANDMARK_DIM * L)
 
 
 def _newest_clone(clones, excluded):
@@ -183,9 +176,10 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     C_l = jnp.einsum("lij,ljc->lic", M_f, slot_points.gain) + _clone_columns(anchor, M_A, N)
     Q_l = jnp.einsum("lij,ljk,lmk->lim", M_f, slot_points.cov, M_f)
     Q_full = jnp.einsum("lij,lm->limj", Q_l, jnp.eye(L)).reshape(LANDMARK_DIM * L, -1)
+    C = C_l.reshape(LANDMARK_DIM * L, -1)
     P = jax.lax.cond(jnp.any(taken), lambda P: replace_rows(
-        P, C_l.reshape(LANDMARK_DIM * L, -1), jnp.repeat(taken, LANDMARK_DIM), Q_full,
-        clone_rows(N)), lambda P: P, state.P)
+        P, lambda M: C @ M[clone_rows(N)], jnp.repeat(taken, LANDMARK_DIM), Q_full),
+        lambda P: P, state.P)
 
     def pick(x, old):
         return jnp.where(taken[:, None], x, old)
@@ -224,13 +218,22 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
     q, p, x = (q_fej, p_fej, lm.lam_fej) if fej else (c.q_nc, c.p_nc, lm.lam)
     G_lam, G_old, G_new = jax.vmap(change_anchor_jacobians, (0, 0, 0, None, None))(
         x, q[a], p[a], q[new], p[new])
-    G = jnp.concatenate([_clone_columns(a, G_old, N) + _clone_columns(new, G_new, N),
-                         _landmark_columns(G_lam, L)], axis=2).reshape(LANDMARK_DIM * L, -1)
     move = lm.valid & (a == slot)
     keep = move & exists
+    # the rows that change are those of the landmarks anchored in ``slot``: each is G_lam on
+    # its own rows, G_old on the rows of ``slot`` and G_new on those of ``new``
+    rows_l = landmark_rows(N).start + LANDMARK_DIM * jnp.arange(L)[:, None] + jnp.arange(
+        LANDMARK_DIM)
+    rows_old, rows_new = (clone_index(k) + jnp.arange(CLONE_DIM) for k in (slot, new))
+
+    def transformed(M):
+        return (jnp.einsum("lij,ljn->lin", G_lam, M[rows_l])
+                + jnp.einsum("lij,jn->lin", G_old, M[rows_old])
+                + jnp.einsum("lij,jn->lin", G_new, M[rows_new])).reshape(LANDMARK_DIM * L, -1)
+
     P = jax.lax.cond(jnp.any(keep), lambda P: replace_rows(
-        P, G, jnp.repeat(keep, LANDMARK_DIM), jnp.zeros((LANDMARK_DIM * L,) * 2),
-        slice(CORE_DIM, None)), lambda P: P, state.P)
+        P, transformed, jnp.repeat(keep, LANDMARK_DIM), jnp.zeros((LANDMARK_DIM * L,) * 2)),
+        lambda P: P, state.P)
     landmarks = LandmarkMap(jnp.where(keep[:, None], lam, lm.lam),
                             jnp.where(keep[:, None], lam_fej, lm.lam_fej),
                             jnp.where(keep, new, lm.anchor), lm.valid)

@@ -432,21 +432,20 @@ def _zero_velocity_innovation(state: FilterState, noise):
 
 
 def zero_velocity_update(state: FilterState, noise, gate: str = "hard"):
-    """Pseudo-measurement ``v_n = 0`` (std ``noise.zupt_sigma_velocity``), Joseph form, tested
-    at the 95 % chi-square (3 dof) quantile with `robust_weight` (``gate``: rejected beyond it,
-    or its noise inflated). Returns (state, applied).
+    """Pseudo-measurement ``v_n = 0`` (std ``noise.zupt_sigma_velocity``), tested at the 95 %
+    chi-square (3 dof) quantile with `robust_weight` (``gate``: rejected beyond it, or its
+    noise inflated). Returns (state, applied).
 
-    ``r = 0 - v_est = -dv + n`` since ``v_true = v_est - dv``, so ``H = -I`` on the velocity.
-    """
+    ``r = 0 - v_est = -dv + n`` since ``v_true = v_est - dv``, so ``H = -I`` on the velocity
+    (`zero_velocity_jacobian`); ``P+ = P - P H^T S^-1 H P``, a rank-3 correction (the Joseph
+    form's dense products of P, equal for this optimal gain, cost four n^3 products)."""
     P = state.P
     H = zero_velocity_jacobian(P.shape[0])
     r, R, nis, _ = _zero_velocity_innovation(state, noise)
     weight = robust_weight(nis, chi2_quantile_95(3), gate)
     applied = weight > 0
-    R = R / jnp.maximum(weight, 1e-12)
-    S_inv = inv_spd(H @ P @ H.T + R)
-    K = (S_inv @ (H @ P)).T
-    I_KH = jnp.eye(P.shape[0]) - K @ H
-    P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
-    updated = apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), K @ r)
+    PHt = P @ H.T
+    S_inv = inv_spd(H @ PHt + R / jnp.maximum(weight, 1e-12))
+    P_new = P - PHt @ S_inv @ PHt.T
+    updated = apply_correction(state._replace(P=0.5 * (P_new + P_new.T)), PHt @ (S_inv @ r))
     return jax.tree_util.tree_map(lambda a, b: jnp.where(applied, a, b), updated, state), applied
