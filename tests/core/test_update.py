@@ -91,6 +91,32 @@ def test_zero_velocity_update_is_gated(config):
     assert abs(float(out.nav.v_n[0]) - 0.3 * inflated / (s_v + inflated)) < 1e-12
 
 
+@pytest.mark.parametrize("gate", ["hard", "huber"])
+def test_zero_velocity_update_equals_the_joseph_form(config, gate):
+    """The rank-3 covariance correction against the Joseph form ``(I - K H) P (I - K H)^T +
+    K R K^T`` on a correlated full-state covariance, inside the gate and beyond it (huber)."""
+    state = window_state(config, np.random.default_rng(11), 4)
+    P = np.asarray(state.P)
+    H = np.asarray(zero_velocity_jacobian(P.shape[0]))
+    for v in ([0.01, -0.005, 0.002], [0.2, 0.1, 0.0]):
+        s = state._replace(nav=state.nav._replace(v_n=jnp.array(v)))
+        out, applied = zero_velocity_update(s, config.noise, gate)
+        R = config.noise.zupt_sigma_velocity ** 2 * np.eye(3)
+        r = -np.asarray(v)
+        nis = r @ np.linalg.solve(H @ P @ H.T + R, r)
+        threshold = float(chi2_quantile_95(3))
+        if nis > threshold and gate == "hard":
+            assert not bool(applied) and np.array_equal(out.P, s.P)
+            continue
+        R = R * max(1.0, np.sqrt(nis / threshold))
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        I_KH = np.eye(P.shape[0]) - K @ H
+        joseph = I_KH @ P @ I_KH.T + K @ R @ K.T
+        assert bool(applied)
+        assert np.abs(np.asarray(out.P) - joseph).max() < 1e-12 * np.abs(P).max()
+        assert np.allclose(out.nav.p_n, s.nav.p_n - (K @ r)[6:9], rtol=0, atol=1e-14)
+
+
 def test_information_update_equals_stacked_qr_kalman_joseph(config):
     rng = np.random.default_rng(5)
     N, sigma2 = 6, (1.0 / 458.0) ** 2
