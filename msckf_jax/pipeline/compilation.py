@@ -141,8 +141,8 @@ def stored(jitted, key: str):
     options (either way the program the online filter runs). The same object for the same
     function name, ``key`` and directory while it is among the last `_LOADED_MAX` asked for,
     so that runs after the first in one process (a benchmark, a sweep) load nothing again
-    (loading the six programs of a run took 1 s of the 1.8 s of a second replay of the real
-    tracks)."""
+    (loading a run's programs, six then, took 1 s of the 1.8 s of a second replay of the
+    real tracks)."""
     directory = jax.config.jax_compilation_cache_dir
     if directory is None:
         return _with_options(jitted)

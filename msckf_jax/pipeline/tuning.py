@@ -19,8 +19,16 @@ propagation, triangulation, projection and update:
   (the rest: -49.4, -49.8, -48.0), driving the NLL to ever larger IMU noise (its minimum at
   about 100x, ATE 19x the datasheet's); `tune` from every value 10x ended at 8.8x the
   datasheet's ATE, from 0.1x at 33x. Without them: 2.8x and 1.8x. Either
-  way the NLL's minimum on real tracks is not the ATE's: from the datasheet's values `tune`
-  ends at 4.5x without them (at 2.4x with them), at about half the datasheet's pixel noise.
+  way the NLL's minimum on real tracks is not the ATE's, and the pixel noise is why: `tune`
+  on the first two 10 s segments ends at the same point from 1x, 10x and 0.1x (the common
+  factor undoes the start), mean segment ATE 1.9x the datasheet's, with the pixel noise at
+  0.26x and the IMU noise 6-60x. With its pixel noise put back to the datasheet's, that
+  point replays at 1.4x (1.1x at 1.5 px); with every other value put back instead, at
+  122x. The projected innovations are small (their NIS per degree of freedom at 1 px: 0.14
+  on full-length tracks), but the error that costs accuracy is not in them: a track's
+  slowly varying error is mostly absorbed by its triangulated point. (A joint NLL of each
+  frame's features, correlated through the clones, was within 0.2 nats per frame of this
+  one and ended at the same pixel noise.)
 
 The replay a loss differentiates runs the configuration with ``filter.gate: huber``
 (`differentiable`): a feature beyond the 95 % quantile is down-weighted, not dropped, so the
