@@ -438,7 +438,7 @@ def zero_velocity_update(state: FilterState, noise, gate: str = "hard"):
 
     ``r = 0 - v_est = -dv + n`` since ``v_true = v_est - dv``, so ``H = -I`` on the velocity
     (`zero_velocity_jacobian`); ``P+ = P - P H^T S^-1 H P``, a rank-3 correction (the Joseph
-    form's dense products of P, equal for this optimal gain, cost four n^3 products)."""
+    form, equal for this optimal gain, costs two dense n x n products of P)."""
     P = state.P
     H = zero_velocity_jacobian(P.shape[0])
     r, R, nis, _ = _zero_velocity_innovation(state, noise)

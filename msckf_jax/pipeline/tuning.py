@@ -22,7 +22,7 @@ propagation, triangulation, projection and update:
   way the NLL's minimum on real tracks is not the ATE's, and the pixel noise is why: `tune`
   on the first two 10 s segments ends at the same point from 1x, 10x and 0.1x (the common
   factor undoes the start), mean segment ATE 1.9x the datasheet's, with the pixel noise at
-  0.26x and the IMU noise 6-60x. With its pixel noise put back to the datasheet's, that
+  0.26x and the IMU noise 5-60x. With its pixel noise put back to the datasheet's, that
   point replays at 1.4x (1.1x at 1.5 px); with every other value put back instead, at
   122x. The projected innovations are small (their NIS per degree of freedom at 1 px: 0.14
   on full-length tracks), but the error that costs accuracy is not in them: a track's
