@@ -139,6 +139,17 @@ def _clone_columns(slots, blocks, N: int):
         blocks.shape[:-1] + (CLONE_DIM * N,))
 
 
+def _clone_state_rows(slots):
+    """Covariance rows (..., 6) of the clones in window ``slots`` (...)."""
+    return clone_index(jnp.asarray(slots)[..., None]) + jnp.arange(CLONE_DIM)
+
+
+def _landmark_state_rows(N: int, L: int):
+    """Covariance rows (L, 3) of each landmark slot, with ``N`` clone slots."""
+    return (landmark_rows(N).start + LANDMARK_DIM * jnp.arange(L)[:, None]
+            + jnp.arange(LANDMARK_DIM))
+
+
 def _newest_clone(clones, excluded):
     """The window slot of the newest valid clone other than ``excluded``, and whether one
     exists."""
@@ -222,9 +233,8 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
     keep = move & exists
     # the rows that change are those of the landmarks anchored in ``slot``: each is G_lam on
     # its own rows, G_old on the rows of ``slot`` and G_new on those of ``new``
-    rows_l = landmark_rows(N).start + LANDMARK_DIM * jnp.arange(L)[:, None] + jnp.arange(
-        LANDMARK_DIM)
-    rows_old, rows_new = (clone_index(k) + jnp.arange(CLONE_DIM) for k in (slot, new))
+    rows_l, rows_old, rows_new = (_landmark_state_rows(N, L), _clone_state_rows(slot),
+                                  _clone_state_rows(new))
 
     def transformed(M):
         return (jnp.einsum("lij,ljn->lin", G_lam, M[rows_l])
@@ -286,11 +296,9 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
     # landmark; H P and H P H^T are gathered from those rows and columns of P
     P = state.P
     n = P.shape[0]
-    start = landmark_rows(N).start
-    six, three = jnp.arange(CLONE_DIM), jnp.arange(LANDMARK_DIM)
-    rows_c = clone_index(slot) + six  # (6,)
-    rows_A = clone_index(lm.anchor[:, None]) + six  # (L, 6)
-    rows_l = start + LANDMARK_DIM * jnp.arange(L)[:, None] + three  # (L, 3)
+    rows_c = _clone_state_rows(slot)  # (6,)
+    rows_A = _clone_state_rows(lm.anchor)  # (L, 6)
+    rows_l = _landmark_state_rows(N, L)  # (L, 3)
     HP = (jnp.einsum("lkc,cn->lkn", blocks.H_c, P[rows_c])
           + jnp.einsum("lkc,lcn->lkn", blocks.H_A, P[rows_A])
           + jnp.einsum("lkc,lcn->lkn", blocks.H_lam, P[rows_l]))  # (L, 2, n)

@@ -17,6 +17,7 @@ from msckf_jax.core.state import (
     CLONE_DIM,
     CORE_DIM,
     IMU_DIM,
+    POS,
     VEL,
     initial_state,
     nav_state,
@@ -114,7 +115,7 @@ def test_zero_velocity_update_equals_the_joseph_form(config, gate):
         joseph = I_KH @ P @ I_KH.T + K @ R @ K.T
         assert bool(applied)
         assert np.abs(np.asarray(out.P) - joseph).max() < 1e-12 * np.abs(P).max()
-        assert np.allclose(out.nav.p_n, s.nav.p_n - (K @ r)[6:9], rtol=0, atol=1e-14)
+        assert np.allclose(out.nav.p_n, s.nav.p_n - (K @ r)[POS], rtol=0, atol=1e-14)
 
 
 def test_information_update_equals_stacked_qr_kalman_joseph(config):
