@@ -41,6 +41,7 @@ from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_tracks
 from msckf_jax.pipeline.replay import prepare, replay_batch, replay_program
+from msckf_jax.pipeline.runs import maxrss_mb
 from msckf_jax.pipeline.sweep import monte_carlo_on_dask
 
 STAGES = ("pyramid", "track", "ransac", "detect")
@@ -205,17 +206,21 @@ def bench_monte_carlo(config, runs=32, duration_s=10.0, workers=0) -> dict:
     return out
 
 
-def _process(args, env, log) -> float:
-    """Wall seconds of the process ``python -m msckf_jax ARGS`` (its stderr to the file
-    ``log``); RuntimeError with the end of its log when it fails."""
+def _process(args, env, log) -> tuple[float, float]:
+    """Wall seconds and peak resident memory (MiB, the whole process: its plot included) of
+    ``python -m msckf_jax ARGS`` (its stderr to the file ``log``); RuntimeError with the end of
+    its log when it fails."""
     start = time.perf_counter()
     with open(log, "w") as stderr:
-        done = subprocess.run([sys.executable, "-m", "msckf_jax", *args], env=env,
-                              stdout=subprocess.DEVNULL, stderr=stderr)
-    if done.returncode != 0:
+        child = subprocess.Popen([sys.executable, "-m", "msckf_jax", *args], env=env,
+                                 stdout=subprocess.DEVNULL, stderr=stderr)
+        _, status, usage = os.wait4(child.pid, 0)
+    seconds = time.perf_counter() - start
+    child.returncode = os.waitstatus_to_exitcode(status)
+    if child.returncode != 0:
         raise RuntimeError(f"msckf-jax {' '.join(args)} failed: "
                            f"{Path(log).read_text().strip()[-500:]}")
-    return time.perf_counter() - start
+    return seconds, maxrss_mb(usage.ru_maxrss)
 
 
 def bench_end_to_end(seconds: float = 60.0) -> dict:
@@ -226,16 +231,14 @@ def bench_end_to_end(seconds: float = 60.0) -> dict:
         log = Path(tmp) / "stderr.txt"
         _process(["simulate", "--out", tmp, "--mode", "images", "--duration", str(seconds)],
                  env, log)
-        first_s, second_s = (
+        (first_s, first_mb), (second_s, second_mb) = (
             _process(["run", tmp, "--init", "gt", "--out", str(Path(tmp) / f"out{k}")], env, log)
             for k in range(2))
-        first, metrics = (json.loads((Path(tmp) / f"out{k}" / "metrics.json").read_text())
-                          for k in range(2))
+        metrics = json.loads((Path(tmp) / "out1" / "metrics.json").read_text())
     split = metrics["seconds"]
     return {"e2e_seconds": seconds, "e2e_first_run_s": first_s, "e2e_second_run_s": second_s,
             "e2e_realtime_factor": seconds / second_s,
-            "e2e_first_peak_mb": first["peak_memory_mb"],  # compilation included
-            "e2e_second_peak_mb": metrics["peak_memory_mb"],
+            "e2e_first_peak_mb": first_mb, "e2e_second_peak_mb": second_mb,  # MiB
             "e2e_reading_s": split["reading"], "e2e_frontend_s": split["frontend"],
             "e2e_backend_s": split["backend"], "e2e_ate_m": metrics["ate_rmse_m"]}
 

@@ -9,7 +9,6 @@ errors are in the estimate's navigation frame, the frame of its covariance.
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from msckf_jax.datasets.groundtruth import GroundTruth
 from msckf_jax.pipeline.evaluation import align_se3, associate
@@ -17,6 +16,14 @@ from msckf_jax.pipeline.evaluation import align_se3, associate
 FIG_SIZE_IN = (12.0, 8.0)  # inches
 DPI = 100  # so the PNG is 1200 x 800 pixels
 AXES = "xyz"
+
+
+def _figure(**kwargs):
+    """A bare matplotlib `Figure`; matplotlib (27 MiB) is imported here, when a figure is
+    drawn after the run, not beside the run's programs."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)
 
 
 def gt_in_estimate_frame(t, p_n, gt: GroundTruth):
@@ -68,7 +75,7 @@ def plot_run(path, t, p_n, P_pos=None, gt: GroundTruth | None = None) -> Path:
     t_rel = t - t[0]
     on = gt_in_estimate_frame(t, p_n, gt) if gt is not None else None
     sigma = None if P_pos is None else np.sqrt(np.diagonal(np.asarray(P_pos), axis1=1, axis2=2))
-    fig = Figure(figsize=FIG_SIZE_IN, dpi=DPI, layout="constrained")
+    fig = _figure(figsize=FIG_SIZE_IN, dpi=DPI, layout="constrained")
     rows = [["top", "height", "height"]]
     if on is not None or sigma is not None:
         rows.append(list(AXES))
@@ -87,7 +94,7 @@ def plot_run(path, t, p_n, P_pos=None, gt: GroundTruth | None = None) -> Path:
 
 def plot_losses(path, losses, label: str) -> Path:
     """The loss curve of a tuning run as a PNG at ``path``; return its path."""
-    fig = Figure(figsize=(8.0, 5.0))
+    fig = _figure(figsize=(8.0, 5.0))
     ax = fig.add_subplot()
     ax.plot(np.arange(len(losses)), losses)
     ax.set_xlabel("step")

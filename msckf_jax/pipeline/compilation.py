@@ -3,6 +3,7 @@ second run, or every sweep worker, compiles nothing already compiled); and the o
 traced programs kept beside them (`stored`), so a second run does not trace them either."""
 
 import collections
+import ctypes
 import functools
 import hashlib
 import importlib
@@ -108,10 +109,24 @@ class StoredProgram:
     def __call__(self, *args):
         signature = _signature(args)
         program = self.programs.get(signature)
-        if program is None:
-            exported = self._load_or_export(args, signature)
-            program = self.programs[signature] = top_level_jit(exported.call)
-        return program(*args)
+        if program is not None:
+            return program(*args)
+        exported = self._load_or_export(args, signature)
+        program = self.programs[signature] = top_level_jit(exported.call)
+        out = program(*args)  # compiled, or loaded from the cache, on this first call
+        release_free_memory()
+        return out
+
+
+def release_free_memory() -> None:
+    """Give the C heap's free pages back to the system (glibc's ``malloc_trim``; nothing
+    elsewhere). Loading a program frees most of what it allocates, but glibc keeps it: a second
+    60 s run's peak memory was 32 MiB lower with this called once after the programs had
+    loaded."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (AttributeError, OSError):  # not glibc
+        pass
 
 
 def _write_whole(path: Path, data: bytes) -> None:

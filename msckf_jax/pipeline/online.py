@@ -163,8 +163,11 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     def settle(pending):
         """Read back and record a dispatched frame; on a divergence, the reset (state and
         planner) to go on from, else None."""
-        k, t_frame, handles = pending
-        (nav, P_core, points, calib_now), report, stats = jax.device_get(handles)
+        k, t_frame, (outputs, report, stats) = pending
+        # copies: the arrays device_get returns hold XLA's buffers, which a log of them kept
+        # allocated (a 60 s run's memory grew 44 MiB over the run instead of 14)
+        (nav, P_core, points, calib_now), report = jax.tree.map(
+            np.array, jax.device_get((outputs, report)))
         diverged = log.check(nav, P_core, report, stats)
         reset = None
         if diverged is not None:
