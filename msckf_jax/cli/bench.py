@@ -28,7 +28,7 @@ from msckf_jax.config import default_config_path, load_config, with_filter
 from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.filter import make_filter
 from msckf_jax.core.geometry import quat_to_rot
-from msckf_jax.core.state import FramePlan, ImuChunk, nav_state
+from msckf_jax.core.state import FramePlan, nav_state
 from msckf_jax.core.xla import jit, top_level_jit
 from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS, shipped
 from msckf_jax.datasets.euroc import iter_images
@@ -40,8 +40,8 @@ from msckf_jax.pipeline.consistency import batch_monte_carlo, simulated_batch
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import run_tracks
+from msckf_jax.pipeline.planning import imu_chunks
 from msckf_jax.pipeline.replay import prepare, replay_batch, replay_program
-from msckf_jax.pipeline.runs import maxrss_mb
 from msckf_jax.pipeline.sweep import monte_carlo_on_dask
 
 STAGES = ("pyramid", "track", "ransac", "detect")
@@ -80,16 +80,15 @@ def bench_frontend(config, passes: int = 4, warmup: int = 5) -> dict:
 
 
 def bench_propagation(config, repeats=200) -> dict:
-    """10 IMU samples (one 20 Hz frame) with N_max clone slots."""
+    """10 IMU intervals (one 20 Hz frame of a 200 Hz IMU) with N_max clone slots, in the chunk
+    the online filter cuts them into (`imu_chunks` trimmed: 16 wide)."""
     filt = make_filter(config)
     nav = nav_state(0.0, [1.0, 0, 0, 0], [0.5, 0, 0], [0, 0, 0])
     state = filt.init(nav, config.noise)
-    K = config.filter.max_imu_per_frame
     rng = np.random.default_rng(0)
-    dt = np.zeros(K)
-    dt[:10] = 0.005
-    chunk = ImuChunk(jnp.asarray(dt), jnp.asarray(rng.normal(size=(K, 3))),
-                         jnp.asarray(rng.normal(size=(K, 3)) + [0, 0, 9.81]))
+    t = np.arange(11) * 0.005
+    (chunk,) = imu_chunks(t, rng.normal(size=(11, 3)), rng.normal(size=(11, 3)) + [0, 0, 9.81],
+                          0.0, t[-1], config.filter.max_imu_per_frame, trim=True)
     noise = jax.device_put(config.noise)  # once, as `run_frames` does
     propagate = top_level_jit(filt.propagate)  # with the options `run_frames`'s programs have
     compile_s, ms = _timed(lambda: propagate(state, chunk, noise), repeats)
@@ -206,21 +205,17 @@ def bench_monte_carlo(config, runs=32, duration_s=10.0, workers=0) -> dict:
     return out
 
 
-def _process(args, env, log) -> tuple[float, float]:
-    """Wall seconds and peak resident memory (MiB, the whole process: its plot included) of
-    ``python -m msckf_jax ARGS`` (its stderr to the file ``log``); RuntimeError with the end of
-    its log when it fails."""
+def _process(args, env, log) -> float:
+    """Wall seconds of the process ``python -m msckf_jax ARGS`` (its stderr to the file
+    ``log``); RuntimeError with the end of its log when it fails."""
     start = time.perf_counter()
     with open(log, "w") as stderr:
-        child = subprocess.Popen([sys.executable, "-m", "msckf_jax", *args], env=env,
-                                 stdout=subprocess.DEVNULL, stderr=stderr)
-        _, status, usage = os.wait4(child.pid, 0)
-    seconds = time.perf_counter() - start
-    child.returncode = os.waitstatus_to_exitcode(status)
-    if child.returncode != 0:
+        done = subprocess.run([sys.executable, "-m", "msckf_jax", *args], env=env,
+                              stdout=subprocess.DEVNULL, stderr=stderr)
+    if done.returncode != 0:
         raise RuntimeError(f"msckf-jax {' '.join(args)} failed: "
                            f"{Path(log).read_text().strip()[-500:]}")
-    return seconds, maxrss_mb(usage.ru_maxrss)
+    return time.perf_counter() - start
 
 
 def bench_end_to_end(seconds: float = 60.0) -> dict:
@@ -231,14 +226,16 @@ def bench_end_to_end(seconds: float = 60.0) -> dict:
         log = Path(tmp) / "stderr.txt"
         _process(["simulate", "--out", tmp, "--mode", "images", "--duration", str(seconds)],
                  env, log)
-        (first_s, first_mb), (second_s, second_mb) = (
+        first_s, second_s = (
             _process(["run", tmp, "--init", "gt", "--out", str(Path(tmp) / f"out{k}")], env, log)
             for k in range(2))
-        metrics = json.loads((Path(tmp) / "out1" / "metrics.json").read_text())
+        first, metrics = (json.loads((Path(tmp) / f"out{k}" / "metrics.json").read_text())
+                          for k in range(2))
     split = metrics["seconds"]
     return {"e2e_seconds": seconds, "e2e_first_run_s": first_s, "e2e_second_run_s": second_s,
             "e2e_realtime_factor": seconds / second_s,
-            "e2e_first_peak_mb": first_mb, "e2e_second_peak_mb": second_mb,  # MiB
+            "e2e_first_peak_mb": first["peak_memory_mb"],  # compilation included
+            "e2e_second_peak_mb": metrics["peak_memory_mb"],  # the whole process, plot too
             "e2e_reading_s": split["reading"], "e2e_frontend_s": split["frontend"],
             "e2e_backend_s": split["backend"], "e2e_ate_m": metrics["ate_rmse_m"]}
 

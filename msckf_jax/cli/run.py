@@ -11,7 +11,7 @@ from msckf_jax.cli.common import guarded
 from msckf_jax.cli.plots import plot_run
 from msckf_jax.core.state import POS
 from msckf_jax.datasets import DEMO_GT, DEMO_TRACKS
-from msckf_jax.pipeline.runs import Run, replay_tracks, run_dataset
+from msckf_jax.pipeline.runs import Run, peak_memory_mb, replay_tracks, run_dataset, write_metrics
 
 
 def add_parsers(subparsers) -> None:
@@ -44,6 +44,9 @@ def _report(run: Run, out) -> int:
     plot_run(Path(out) / "trajectory.png", result.t, result.p_n, result.P_imu[:, POS, POS],
              run.gt)
     metrics = run.metrics
+    if "peak_memory_mb" in metrics:  # the whole process's, the figure's memory too
+        metrics["peak_memory_mb"] = round(peak_memory_mb(), 1)
+        write_metrics(run, out)
     ate = metrics.get("ate_rmse_m")
     line = f"frames {metrics['frames']}, features used {metrics['features_used']}"
     if ate is not None:

@@ -246,9 +246,5 @@ def peak_memory_mb() -> float:
         for line in status.read_text().splitlines():
             if line.startswith("VmHWM:"):
                 return int(line.split()[1]) / 1024
-    return maxrss_mb(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
-
-
-def maxrss_mb(ru_maxrss: int) -> float:
-    """A `resource` ``ru_maxrss`` in MiB (bytes on macOS, else KiB)."""
-    return ru_maxrss / 2**20 if sys.platform == "darwin" else ru_maxrss / 1024
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024  # bytes there, else KiB
