@@ -120,12 +120,11 @@ class StoredProgram:
 
 def release_free_memory() -> None:
     """Give the C heap's free pages back to the system (glibc's ``malloc_trim``; nothing
-    elsewhere). Loading a program frees most of what it allocates, but glibc keeps it: a second
-    60 s run's peak memory was 32 MiB lower with this called once after the programs had
-    loaded."""
+    elsewhere). Loading a program frees most of what it allocates, but glibc keeps it: a
+    second 60 s run peaked about 30 MiB lower with this called once the programs had loaded."""
     try:
         ctypes.CDLL(None).malloc_trim(0)
-    except (AttributeError, OSError):  # not glibc
+    except (AttributeError, OSError, TypeError):  # not glibc (TypeError: no CDLL(None))
         pass
 
 
