@@ -143,7 +143,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                                                               filt.on_frame, frame_output))
     state, plans = init(nav0, noise), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
-    log = _FrameLog(fcfg, jax.device_get(nav0), progress)
+    log = _FrameLog(fcfg, read_back(nav0), progress)
     t_now = float(nav0.t)
     gaps = [g for g in imu_gaps(imu, config.imu.max_gap_s) if g[0] >= t_now]
     warn = warn or warn_stderr
@@ -164,10 +164,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         """Read back and record a dispatched frame; on a divergence, the reset (state and
         planner) to go on from, else None."""
         k, t_frame, (outputs, report, stats) = pending
-        # copies: the arrays device_get returns hold XLA's buffers, which a log of them kept
-        # allocated (a 60 s run's memory grew 44 MiB over the run instead of 14)
-        (nav, P_core, points, calib_now), report = jax.tree.map(
-            np.array, jax.device_get((outputs, report)))
+        (nav, P_core, points, calib_now), report = read_back((outputs, report))
         diverged = log.check(nav, P_core, report, stats)
         reset = None
         if diverged is not None:
@@ -175,7 +172,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
                  "reset")
             reset = init(restart, noise), planner_for(config)
-            nav, P_core, _, calib_now = jax.device_get(output(reset[0]))
+            nav, P_core, _, calib_now = read_back(output(reset[0]))
         log.keep(t_frame, nav, P_core, points, calib_now, report)
         return reset
 
@@ -221,6 +218,13 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         if pending is not None:
             settle(pending)
     return log.result(time.perf_counter() - start, frontend.waiting_s)
+
+
+def read_back(tree):
+    """``tree``'s arrays on the host, as numpy copies: the arrays `jax.device_get` returns hold
+    XLA's buffers, which a log of them kept allocated (a 60 s run's memory grew 44 MiB over
+    the run instead of 14)."""
+    return jax.tree.map(np.array, jax.device_get(tree))
 
 
 class _FrameLog:
