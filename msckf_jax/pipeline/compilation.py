@@ -9,6 +9,7 @@ import hashlib
 import importlib
 import json
 import os
+import threading
 from pathlib import Path
 
 import jax
@@ -77,11 +78,13 @@ class StoredProgram:
     """A `jax.jit` function whose traced programs (`jax.export`, one per input signature) are
     kept in ``directory``: a later process calls them without tracing or lowering the Python
     function again (seconds per program), and the persistent compilation cache then finds the
-    compiled code. ``key`` names what the function closes over (its static settings)."""
+    compiled code. ``key`` names what the function closes over (its static settings). Calls
+    from several threads at once trace and compile a signature once (the others wait)."""
 
     def __init__(self, jitted, directory, key: str):
         self.jitted, self.directory, self.key = jitted, Path(directory), key
         self.programs = {}
+        self.lock = threading.Lock()
 
     def _load_or_export(self, args, signature):
         name = getattr(self.jitted, "__name__", "program")
@@ -111,9 +114,13 @@ class StoredProgram:
         program = self.programs.get(signature)
         if program is not None:
             return program(*args)
-        exported = self._load_or_export(args, signature)
-        program = self.programs[signature] = top_level_jit(exported.call)
-        out = program(*args)  # compiled, or loaded from the cache, on this first call
+        with self.lock:  # a call on another thread (a warm-up) may be compiling it
+            program = self.programs.get(signature)
+            if program is not None:
+                return program(*args)
+            program = top_level_jit(self._load_or_export(args, signature).call)
+            out = program(*args)  # compiled, or loaded from the cache, on this first call
+            self.programs[signature] = program
         release_free_memory()
         return out
 

@@ -149,6 +149,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     warn = warn or warn_stderr
 
     def propagate(state, t0, t1):
+        if t1 <= t0:  # the first frame, at the start: no program for a chunk of no step
+            return state
         for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame, trim=True):
             state = step(state, chunk, noise)
         return state
@@ -176,9 +178,18 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         log.keep(t_frame, nav, P_core, points, calib_now, report)
         return reset
 
+    def warm_up(state):
+        """The programs of a frame after the first (propagation over one frame interval,
+        read-back) compiled on a thread while the first frame's `on_frame` compiles; their
+        result is not used (errors are the loop's to raise)."""
+        if first + 1 < len(frame_t) and frame_t[first + 1] <= imu.t[-1]:
+            output(propagate(state, float(frame_t[first]), float(frame_t[first + 1])))
+
     pending = None  # (k, t, handles) of the frame dispatched last, not yet read back
     start = time.perf_counter()
-    with ObserveAhead(observe) as frontend:
+    with ThreadPoolExecutor(1, thread_name_prefix="msckf-jax-warm-up") as warming, \
+            ObserveAhead(observe) as frontend:
+        warming.submit(warm_up, state)
         for k in range(first, len(frame_t)):
             t_frame = float(frame_t[k])
             if pending is not None and ((gaps and gaps[0][0] < t_frame)

@@ -1,13 +1,16 @@
 """Stored programs: a jitted function's traced program kept on disk and used again without
 tracing, by a new process or a new `StoredProgram`; the XLA options programs compile with."""
 
+import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from msckf_jax.core.xla import compiler_options, jit
+from msckf_jax.core.xla import compiler_options, jit, top_level_jit
+from msckf_jax.pipeline import compilation
 from msckf_jax.pipeline.compilation import StoredProgram, stored
 from tests.helpers import compiled_variants
 
@@ -45,6 +48,29 @@ def test_a_stored_program_is_used_again_without_tracing(tmp_path):
     assert len(traces) == 1  # read from disk, not traced
     again(pair, 3.0)
     assert len(traces) == 1  # one program per signature, not per value
+
+
+def test_calls_on_two_threads_at_once_trace_and_compile_once(tmp_path, monkeypatch):
+    """The online filter warms a program up on a thread while its loop may call it."""
+    traces, compiled = [], []
+
+    def counting_jit(fun):
+        compiled.append(1)
+        return top_level_jit(fun)
+
+    monkeypatch.setattr(compilation, "top_level_jit", counting_jit)
+
+    def fn(pair: Pair, scale):
+        traces.append(1)
+        time.sleep(0.3)  # both threads inside the first call
+        return Out(jnp.sum(pair.a), Pair(pair.a * scale, pair.b))
+
+    program = StoredProgram(jax.jit(fn), tmp_path, "settings")
+    pair = Pair(jnp.arange(3.0), jnp.ones((2, 2)))
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(lambda s: program(pair, s), (2.0, 3.0)))
+    assert len(traces) == 1 and len(compiled) == 1 and len(program.programs) == 1
+    assert [float(r.scaled.a[2]) for r in results] == [4.0, 6.0]
 
 
 def test_other_settings_or_shapes_are_traced_and_kept_apart(tmp_path):

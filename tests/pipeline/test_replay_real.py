@@ -60,11 +60,12 @@ def test_still_start_is_held(v101_run, v101_groundtruth):
 def test_one_on_frame_program_for_every_update_size(v101_run, v101_tracks, v101_groundtruth,
                                                     config):
     """The run's frames update from 0 to over 8 features (more than one block of the update's
-    loop) with one compiled on_frame program; a second run compiles nothing."""
+    loop) with one compiled on_frame program and one propagate program (the first frame, at
+    the start, propagates nothing); a second run compiles nothing."""
     filt = make_filter(config)
     programs = [stored(f, "") for f in (filt.propagate, filt.on_frame)]  # the cache is off
     sizes = [compiled_variants(p) for p in programs]
-    assert sizes[1] == 1
+    assert sizes == [1, 1]  # propagate too: 10 IMU steps a frame, none before the first
     used = v101_run.reports.used + v101_run.reports.gated + v101_run.reports.failed
     assert used.min() == 0 and used.max() > UPDATE_CHUNK
     run_tracks(v101_tracks, config, nav_state_at(v101_groundtruth, float(v101_tracks.frame_t[0])))
