@@ -11,7 +11,6 @@ rotation between frames is bias-corrected with the mean rate of the first
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from msckf_jax.config import default_config_path, load_config
 from msckf_jax.core.camera import camera_from_config
@@ -22,6 +21,7 @@ from msckf_jax.errors import NotStillError
 from msckf_jax.frontend.prediction import camera_rotation, gyro_rotation_b
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
 from msckf_jax.pipeline.initialization import static_initialize
+from msckf_jax.pipeline.progress import progress_bar
 
 
 def add_parser(subparsers) -> None:
@@ -72,20 +72,23 @@ def run(args) -> int:
     in_span = (t_imu_s >= t0_s) & (t_imu_s <= t_end_s)
     gyro_bias_b = _static_gyro_bias(t_imu_s, gyro_b, accel_b, t0_s, config.static_init)
     state, frame_t, obs_frame, obs_id, obs_xy = None, [], [], [], []
-    for k, (_, path) in enumerate(tqdm(images, desc="track", unit="frame")):
-        t_s = float(t_frames_s[k])
-        image = read_image(path)
-        if state is None:
-            state, tracks = initial_state(tracker_config, cam, image)
-        else:
-            R_b0b1 = gyro_rotation_b(t_imu_s, gyro_b, float(t_frames_s[k - 1]), t_s, gyro_bias_b)
-            R_cp = camera_rotation(R_b0b1, config.camera.R_bc)
-            state, tracks = track_frame(tracker_config, cam, state, image, R_cp)
-        if len(tracks.ids):
-            obs_frame.append(np.full(len(tracks.ids), len(frame_t)))
-            obs_id.append(np.asarray(tracks.ids))
-            obs_xy.append(np.asarray(tracks.xy_n))
-            frame_t.append(t_s)
+    with progress_bar(len(images)) as bar:
+        for k, (_, path) in enumerate(images):
+            t_s = float(t_frames_s[k])
+            image = read_image(path)
+            if state is None:
+                state, tracks = initial_state(tracker_config, cam, image)
+            else:
+                R_b0b1 = gyro_rotation_b(t_imu_s, gyro_b, float(t_frames_s[k - 1]), t_s,
+                                         gyro_bias_b)
+                R_cp = camera_rotation(R_b0b1, config.camera.R_bc)
+                state, tracks = track_frame(tracker_config, cam, state, image, R_cp)
+            if len(tracks.ids):
+                obs_frame.append(np.full(len(tracks.ids), len(frame_t)))
+                obs_id.append(np.asarray(tracks.ids))
+                obs_xy.append(np.asarray(tracks.xy_n))
+                frame_t.append(t_s)
+            bar.update()
     sequence = TrackSequence(
         t_imu_s[in_span], gyro_b[in_span], accel_b[in_span], np.asarray(frame_t),
         np.concatenate(obs_frame), np.concatenate(obs_id), np.concatenate(obs_xy), {})

@@ -17,7 +17,6 @@ from typing import NamedTuple
 import jax
 import numpy as np
 import yaml
-from tqdm import tqdm
 
 from msckf_jax.config import Config, default_config_path, load_config
 from msckf_jax.core.geometry import quat_to_rot
@@ -39,45 +38,7 @@ from msckf_jax.pipeline.online import (
     warn_stderr,
 )
 from msckf_jax.pipeline.planning import frames_by_index, imu_frame_times
-
-
-class LogProgress:
-    """Progress for a stream that is not a terminal (a log file, CI): one plain line every
-    ``every_s`` seconds at most, and one at the end; the `tqdm` calls `execute` makes."""
-
-    def __init__(self, total: int, stream, every_s: float = 5.0):
-        self.total, self.stream, self.every_s = total, stream, every_s
-        self.n, self.postfix = 0, {}
-        self.started = self.printed = time.perf_counter()
-
-    def update(self, n: int = 1) -> None:
-        self.n += n
-        if time.perf_counter() - self.printed >= self.every_s:
-            self._line()
-
-    def set_postfix(self, **values) -> None:
-        self.postfix = values
-
-    def _line(self) -> None:
-        self.printed = time.perf_counter()
-        extra = "".join(f", {k} {v}" for k, v in self.postfix.items())
-        print(f"msckf-jax: frame {self.n}/{self.total}, "
-              f"{self.printed - self.started:.0f} s{extra}", file=self.stream, flush=True)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._line()
-
-
-def progress_bar(total: int, enabled: bool, stream=None):
-    """A `tqdm` bar on a terminal, `LogProgress` lines elsewhere, nothing when not
-    ``enabled``; ``stream`` defaults to stderr."""
-    stream = stream or sys.stderr
-    if enabled and not stream.isatty():
-        return LogProgress(total, stream)
-    return tqdm(total=total, unit="frame", disable=not enabled, file=stream)
+from msckf_jax.pipeline.progress import progress_bar
 
 
 class Run(NamedTuple):

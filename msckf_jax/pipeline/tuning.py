@@ -57,14 +57,12 @@ segments, with a train / held-out split. The helpers at the end (`prepared`,
 
 import dataclasses
 import functools
-import sys
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from tqdm import tqdm
 
 from msckf_jax.config import Config, NoiseParams, default_config_path, load_config, with_filter
 from msckf_jax.core.state import NavState
@@ -76,6 +74,7 @@ from msckf_jax.errors import InputError
 from msckf_jax.pipeline.evaluation import associate, ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at, start_state
 from msckf_jax.pipeline.planning import imu_frame_times
+from msckf_jax.pipeline.progress import progress_bar
 from msckf_jax.pipeline.replay import (
     PaddedSequence,
     ReplayResult,
@@ -268,7 +267,7 @@ def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RA
     theta = to_log(NoiseParams(*(jnp.asarray(np.float64(x)) for x in noise0)))
     state = opt.init(theta)
     losses, best = [], (np.inf, theta)
-    with tqdm(total=steps, unit="step", disable=not progress, file=sys.stderr) as bar:
+    with progress_bar(steps, progress, unit="step") as bar:
         for _ in range(steps):
             value, grad = value_and_grad(theta, batch)
             value = float(value)

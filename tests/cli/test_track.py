@@ -11,12 +11,14 @@ from msckf_jax.datasets.tracks import load_tracks
 DATASET = shipped("euroc_v1_01_micro")
 
 
-def test_track_command_writes_a_replayable_csv(tmp_path):
+def test_track_command_writes_a_replayable_csv(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     track_cli.add_parser(parser.add_subparsers())
     out = tmp_path / "tracks.csv"
     args = parser.parse_args(["track", str(DATASET), "--out", str(out)])
     assert args.func(args) == 0
+    # its progress, on a stderr that is no terminal: a line every few seconds, not per frame
+    assert capsys.readouterr().err.splitlines()[-1].startswith("msckf-jax: frame 12/12, ")
     seq = load_tracks(out)
     assert len(seq.frame_t) == 12 and len(seq.imu_t) == 881
     assert np.all(np.bincount(seq.obs_frame) >= 150)

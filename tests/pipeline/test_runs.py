@@ -10,7 +10,8 @@ import pytest
 
 from msckf_jax.errors import InputError
 from msckf_jax.pipeline.online import ObserveAhead
-from msckf_jax.pipeline.runs import LogProgress, peak_memory_mb, progress_bar
+from msckf_jax.pipeline.progress import LogProgress, progress_bar
+from msckf_jax.pipeline.runs import peak_memory_mb
 
 
 def test_progress_on_a_log_is_one_line_every_few_seconds():
@@ -26,9 +27,10 @@ def test_progress_on_a_log_is_one_line_every_few_seconds():
     assert len(lines) == 1
     assert lines[0].startswith("msckf-jax: frame 600/600, ") and "realtime 9.0x" in lines[0]
     log = io.StringIO()
-    with LogProgress(3, log, every_s=0.0) as bar:
+    with LogProgress(3, log, every_s=0.0, unit="step") as bar:
         for _ in range(3):
             bar.update()
+    assert log.getvalue().splitlines()[-2:] == ["msckf-jax: step 3/3, 0 s"] * 2
     assert len(log.getvalue().splitlines()) == 4
     quiet = io.StringIO()
     with progress_bar(10, False, quiet) as bar:
