@@ -63,20 +63,11 @@ def fast_keypoints(image: np.ndarray, threshold: int):
     return uv, response
 
 
-def in_mask(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Mask (K,) of the integer pixels ``uv`` (K, 2) where ``mask`` (H, W) is nonzero: the
-    corners FAST itself keeps when given ``mask`` (it detects, then drops the others)."""
-    return mask[uv[:, 1].astype(np.int64), uv[:, 0].astype(np.int64)] > 0
-
-
-def free_mask(shape_hw, uv_existing, spacing_px: int, border_px: int, blocked_cell) -> np.ndarray:
-    """uint8 detection mask (H, W): 255 where new features may go, else 0.
-
-    Built on cells of ``spacing_px``: a cell is blocked when it or a neighbour holds an existing
-    feature (so new ones are at least ``spacing_px`` away), when ``blocked_cell(centers_uv)``
-    (a function of (M, 2) cell centres in px, returning (M,) bool) says so, and within
-    ``border_px`` of the image border.
-    """
+def free_cells(shape_hw, uv_existing, spacing_px: int, blocked_cell) -> np.ndarray:
+    """Cells (rows, cols) of ``spacing_px`` over an image of ``shape_hw`` where new features
+    may go: neither the cell nor a neighbour holds an existing feature (so new ones are at
+    least ``spacing_px`` away), and ``blocked_cell(centers_uv)`` (a function of (M, 2) cell
+    centres in px, returning (M,) bool) does not block it."""
     h, w = shape_hw
     rows, cols = -(-h // spacing_px), -(-w // spacing_px)
     taken = np.zeros((rows, cols), dtype=np.uint8)
@@ -86,8 +77,15 @@ def free_mask(shape_hw, uv_existing, spacing_px: int, border_px: int, blocked_ce
     u_c, v_c = np.meshgrid((np.arange(cols) + 0.5) * spacing_px,
                            (np.arange(rows) + 0.5) * spacing_px)
     blocked = blocked_cell(np.column_stack([u_c.ravel(), v_c.ravel()])).reshape(rows, cols)
-    free = np.where(near | blocked, 0, 255).astype(np.uint8)
-    mask = np.repeat(np.repeat(free, spacing_px, axis=0), spacing_px, axis=1)[:h, :w]
-    mask[:border_px], mask[h - border_px :] = 0, 0
-    mask[:, :border_px], mask[:, w - border_px :] = 0, 0
-    return np.ascontiguousarray(mask)
+    return ~(near | blocked)
+
+
+def in_free_cells(uv: np.ndarray, free: np.ndarray, spacing_px: int, border_px: int,
+                  shape_hw) -> np.ndarray:
+    """Mask (K,) of the integer pixels ``uv`` (K, 2) in a `free_cells` cell and at least
+    ``border_px`` inside the image: the corners FAST itself keeps when given the mask of those
+    pixels (it detects, then drops the others)."""
+    h, w = shape_hw
+    u, v = uv[:, 0].astype(np.int64), uv[:, 1].astype(np.int64)
+    inside = (u >= border_px) & (u < w - border_px) & (v >= border_px) & (v < h - border_px)
+    return inside & free[v // spacing_px, u // spacing_px]

@@ -209,10 +209,11 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
     taken = np.bincount(features.cell_index(state.uv, cell_px, cols), minlength=n_cells)
     free = np.maximum(config.max_per_cell - taken, 0)
     d = config.min_distance_px
-    mask = features.free_mask(prepared.image.shape, state.uv, d, config.border_px,
-                              lambda uv: free[features.cell_index(uv, cell_px, cols)] == 0)
-    keep = features.best_of_each_cell(prepared.corners_order, prepared.corners_cell,
-                                      features.in_mask(prepared.corners_uv, mask))
+    shape = prepared.image.shape
+    cells = features.free_cells(shape, state.uv, d,
+                                lambda uv: free[features.cell_index(uv, cell_px, cols)] == 0)
+    allowed = features.in_free_cells(prepared.corners_uv, cells, d, config.border_px, shape)
+    keep = features.best_of_each_cell(prepared.corners_order, prepared.corners_cell, allowed)
     uv, response = prepared.corners_uv[keep], prepared.corners_response[keep]
     keep = features.keep_best_per_cell(features.cell_index(uv, cell_px, cols), free, response)
     uv, response = uv[keep], response[keep]

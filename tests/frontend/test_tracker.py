@@ -216,14 +216,15 @@ def test_tracks_are_the_same_on_one_opencv_thread(frames, first):
 
 def test_corners_found_ahead_are_those_fast_finds_under_the_detection_mask(frames, first):
     """`prepare_image` runs FAST over the whole image before the tracks are known (online, on
-    the reader thread); the detection's mask then keeps exactly the corners FAST itself
-    returns when given that mask, in the same order, and the tracks are the ones a raw image
-    gives."""
-    state = first[0]
-    mask = features.free_mask(frames[1].shape, state.uv, CONFIG.min_distance_px,
-                              CONFIG.border_px, lambda uv: uv[:, 0] > 500)  # a blocked band
+    the reader thread); the detection's free cells then keep exactly the corners FAST itself
+    returns when given the mask of their pixels inside the border, in the same order, and the
+    tracks are the ones a raw image gives."""
+    state, d, border, (h, w) = first[0], CONFIG.min_distance_px, CONFIG.border_px, frames[1].shape
+    cells = features.free_cells((h, w), state.uv, d, lambda uv: uv[:, 0] > 500)  # a blocked band
     prepared = prepare_image(CONFIG, frames[1])
-    keep = features.in_mask(prepared.corners_uv, mask)
+    keep = features.in_free_cells(prepared.corners_uv, cells, d, border, (h, w))
+    mask = np.repeat(np.repeat(cells, d, axis=0), d, axis=1)[:h, :w].astype(np.uint8) * 255
+    mask[:border], mask[h - border:], mask[:, :border], mask[:, w - border:] = 0, 0, 0, 0
     detector = cv2.FastFeatureDetector_create(threshold=CONFIG.fast_threshold,
                                               nonmaxSuppression=True)
     reference = detector.detect(frames[1], mask)
