@@ -108,8 +108,9 @@ def prepare_image(config: TrackerConfig, image: np.ndarray,
     """S1 (CLAHE when configured) and FAST over the whole prepared image: the part of a frame's
     work that needs no tracks (the online frontend runs it on its reader thread, ahead of the
     tracking), and the corners ordered best first in each cell of the detection's finest grid
-    (``min_distance_px``). The detection keeps the corners its mask allows, exactly those FAST
-    finds when given that mask, and of those the best of each such cell without sorting again."""
+    (``min_distance_px``). The detection keeps the corners in its free cells and inside the
+    border (`features.in_free_cells`), exactly those FAST finds when given the mask of those
+    pixels, and of those the best of each such cell without sorting again."""
     with _stage(timings, "pyramid"):
         if config.use_clahe:
             tiles = (config.clahe_tiles, config.clahe_tiles)
