@@ -18,14 +18,15 @@ def best_first(cells: np.ndarray, *keys: np.ndarray) -> np.ndarray:
     return np.lexsort(tuple(-k for k in reversed(keys)) + (cells,))
 
 
-def best_of_each_cell(order: np.ndarray, cells: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """Indices (ascending) of the best item of each cell among those ``keep`` (N,) allows,
-    given all items' `best_first` ``order`` and ``cells`` (N,): without sorting again."""
-    kept = order[keep[order]]
-    kept_cells = cells[kept]
-    first = np.ones(len(kept), dtype=bool)
-    first[1:] = kept_cells[1:] != kept_cells[:-1]
-    return np.sort(kept[first])
+def best_of_each_cell(cells: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """Indices (ascending) of the best item of each cell by ``score`` (N,), integer-valued
+    in [0, 2^16) as FAST's responses are; of equal ones the first. One stable sort of a
+    single key, not `best_first`'s sort of two."""
+    order = np.argsort(cells * 65536 - score.astype(np.int64), kind="stable")
+    sorted_cells = cells[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = sorted_cells[1:] != sorted_cells[:-1]
+    return np.sort(order[first])
 
 
 def rank_in_cells(cells: np.ndarray, *keys: np.ndarray) -> np.ndarray:
@@ -80,12 +81,9 @@ def free_cells(shape_hw, uv_existing, spacing_px: int, blocked_cell) -> np.ndarr
     return ~(near | blocked)
 
 
-def in_free_cells(uv: np.ndarray, free: np.ndarray, spacing_px: int, border_px: int,
-                  shape_hw) -> np.ndarray:
-    """Mask (K,) of the integer pixels ``uv`` (K, 2) in a `free_cells` cell and at least
-    ``border_px`` inside the image: the corners FAST itself keeps when given the mask of those
-    pixels (it detects, then drops the others)."""
+def inside_border(uv: np.ndarray, border_px: int, shape_hw) -> np.ndarray:
+    """Mask (K,) of the integer pixels ``uv`` (K, 2) at least ``border_px`` inside an image of
+    ``shape_hw``."""
     h, w = shape_hw
-    u, v = uv[:, 0].astype(np.int64), uv[:, 1].astype(np.int64)
-    inside = (u >= border_px) & (u < w - border_px) & (v >= border_px) & (v < h - border_px)
-    return inside & free[v // spacing_px, u // spacing_px]
+    u, v = uv[:, 0], uv[:, 1]
+    return (u >= border_px) & (u < w - border_px) & (v >= border_px) & (v < h - border_px)

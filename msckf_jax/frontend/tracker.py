@@ -63,13 +63,13 @@ class TrackerState(NamedTuple):
 
 
 class PreparedImage(NamedTuple):
-    """An image ready to track (S1) with the FAST corners of all of it (S2)."""
+    """An image ready to track (S1) with its FAST corners (S2): of each cell of the detection's
+    finest grid (``min_distance_px``) the best inside the border."""
 
     image: np.ndarray  # (H, W) uint8, after preparation
     corners_uv: np.ndarray  # (K, 2) float32 px, integer pixels in scan order
     corners_response: np.ndarray  # (K,) float32
     corners_cell: np.ndarray  # (K,) int64, cell of each on the min_distance_px grid
-    corners_order: np.ndarray  # (K,) int64, `features.best_first` on those cells
 
 
 class FrameTracks(NamedTuple):
@@ -107,19 +107,22 @@ def prepare_image(config: TrackerConfig, image: np.ndarray,
                   timings: dict | None = None) -> PreparedImage:
     """S1 (CLAHE when configured) and FAST over the whole prepared image: the part of a frame's
     work that needs no tracks (the online frontend runs it on its reader thread, ahead of the
-    tracking), and the corners ordered best first in each cell of the detection's finest grid
-    (``min_distance_px``). The detection keeps the corners in its free cells and inside the
-    border (`features.in_free_cells`), exactly those FAST finds when given the mask of those
-    pixels, and of those the best of each such cell without sorting again."""
+    tracking). The detection takes the best corner of each free cell of its finest grid
+    (``min_distance_px``) inside the border, so only those are kept: of each cell, the best
+    inside the border (`features.best_of_each_cell`); a free cell's is then the one FAST
+    would have kept given the mask of the free cells' pixels."""
     with _stage(timings, "pyramid"):
         if config.use_clahe:
             tiles = (config.clahe_tiles, config.clahe_tiles)
             image = cv2.createCLAHE(config.clahe_clip, tiles).apply(image)
     with _stage(timings, "detect"):
         uv, response = features.fast_keypoints(image, config.fast_threshold)
+        inside = features.inside_border(uv, config.border_px, image.shape)
+        uv, response = uv[inside], response[inside]
         d = config.min_distance_px
         cells = features.cell_index(uv, (d, d), -(-image.shape[1] // d))
-        return PreparedImage(image, uv, response, cells, features.best_first(cells, response))
+        best = features.best_of_each_cell(cells, response)
+        return PreparedImage(image, uv[best], response[best], cells[best])
 
 
 def _prepared(config, image, timings) -> PreparedImage:
@@ -213,8 +216,7 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
     shape = prepared.image.shape
     cells = features.free_cells(shape, state.uv, d,
                                 lambda uv: free[features.cell_index(uv, cell_px, cols)] == 0)
-    allowed = features.in_free_cells(prepared.corners_uv, cells, d, config.border_px, shape)
-    keep = features.best_of_each_cell(prepared.corners_order, prepared.corners_cell, allowed)
+    keep = cells.ravel()[prepared.corners_cell]
     uv, response = prepared.corners_uv[keep], prepared.corners_response[keep]
     keep = features.keep_best_per_cell(features.cell_index(uv, cell_px, cols), free, response)
     uv, response = uv[keep], response[keep]

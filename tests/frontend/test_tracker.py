@@ -214,26 +214,38 @@ def test_tracks_are_the_same_on_one_opencv_thread(frames, first):
     np.testing.assert_array_equal(single.uv, default.uv)
 
 
-def test_corners_found_ahead_are_those_fast_finds_under_the_detection_mask(frames, first):
+def test_corners_found_ahead_are_the_best_fast_finds_under_the_detection_mask(frames, first):
     """`prepare_image` runs FAST over the whole image before the tracks are known (online, on
-    the reader thread); the detection's free cells then keep exactly the corners FAST itself
-    returns when given the mask of their pixels inside the border, in the same order, and the
-    tracks are the ones a raw image gives."""
+    the reader thread) and keeps the best corner of each cell inside the border; in the
+    detection's free cells those are exactly the best of each cell (the first of equal ones)
+    of the corners FAST itself returns when given the mask of their pixels inside the border,
+    in the same order, and the tracks are the ones a raw image gives."""
     state, d, border, (h, w) = first[0], CONFIG.min_distance_px, CONFIG.border_px, frames[1].shape
     cells = features.free_cells((h, w), state.uv, d, lambda uv: uv[:, 0] > 500)  # a blocked band
     prepared = prepare_image(CONFIG, frames[1])
-    keep = features.in_free_cells(prepared.corners_uv, cells, d, border, (h, w))
+    keep = cells.ravel()[prepared.corners_cell]
     mask = np.repeat(np.repeat(cells, d, axis=0), d, axis=1)[:h, :w].astype(np.uint8) * 255
     mask[:border], mask[h - border:], mask[:, :border], mask[:, w - border:] = 0, 0, 0, 0
     detector = cv2.FastFeatureDetector_create(threshold=CONFIG.fast_threshold,
                                               nonmaxSuppression=True)
-    reference = detector.detect(frames[1], mask)
-    assert 0 < len(reference) < 0.8 * len(prepared.corners_uv)
-    np.testing.assert_array_equal(prepared.corners_uv[keep], cv2.KeyPoint_convert(reference))
-    np.testing.assert_array_equal(prepared.corners_response[keep],
-                                  [k.response for k in reference])
+    best = {}  # cell -> (response, uv) of its best corner, the first of equal ones
+    for k in detector.detect(frames[1], mask):
+        cell = (int(k.pt[1]) // d, int(k.pt[0]) // d)
+        if cell not in best or k.response > best[cell][0]:
+            best[cell] = (k.response, k.pt)
+    reference = sorted(best.values(), key=lambda b: (b[1][1], b[1][0]))  # scan order
+    assert 100 < len(reference) < 0.8 * len(prepared.corners_uv)
+    np.testing.assert_array_equal(prepared.corners_uv[keep], [b[1] for b in reference])
+    np.testing.assert_array_equal(prepared.corners_response[keep], [b[0] for b in reference])
     R_cp = cv2.Rodrigues(np.array([0.0, 0.02, 0.0]))[0]
     raw = track_frame(CONFIG, CAM, state, frames[1], R_cp)[1]
     ahead = track_frame(CONFIG, CAM, state, prepared, R_cp)[1]
     for a, b in zip(raw, ahead):
         np.testing.assert_array_equal(a, b)
+
+
+def test_best_of_each_cell_keeps_the_first_of_equal_scores():
+    """One item per cell, the highest score (the first of equal ones), in index order."""
+    cells = np.array([3, 1, 3, 1, 2, 3])
+    score = np.array([5.0, 7.0, 9.0, 7.0, 0.0, 9.0])
+    assert features.best_of_each_cell(cells, score).tolist() == [1, 2, 4]
