@@ -25,8 +25,15 @@ propagation, triangulation, projection and update:
   0.26x and the IMU noise 5-60x. With its pixel noise put back to the datasheet's, that
   point replays at 1.4x (1.1x at 1.5 px); with every other value put back instead, at
   122x. The projected innovations are small (their NIS per degree of freedom at 1 px: 0.14
-  on full-length tracks), but the error that costs accuracy is not in them: a track's
-  slowly varying error is mostly absorbed by its triangulated point. (A joint NLL of each
+  on full-length tracks), but the error that costs accuracy is not white noise. Against
+  ground-truth poses (interpolated at the frames, EuRoC's extrinsic), each real track's
+  residual after the fit of its point is 0.70 / 0.84 / 0.80 px RMS over its first 10 / 20 /
+  30 frames, with a lag-1 autocorrelation of 0.70 / 0.87 / 0.90 and largest at the track's
+  ends (white noise through the same fit: -0.15 / -0.07 / -0.04, level); the part common to
+  a frame's tracks is 0.2 px RMS, the part tied to the image position at most 0.14 px. So
+  each track drifts slowly on its own; the point absorbs part of the drift, and against
+  estimated poses the rest looks more like pose error than like pixel noise, most likely
+  why the NLL prefers a larger IMU noise and a smaller pixel noise. (A joint NLL of each
   frame's features, correlated through the clones, was within 0.2 nats per frame of this
   one and ended at the same pixel noise.)
 
