@@ -70,15 +70,15 @@ def preintegrate(imu: ImuSamples, t_frames, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0
     for t0, t1 in zip(t_frames[:-1], t_frames[1:]):
         around = imu_around(imu, t0, t1)
         (chunk,) = imu_chunks(*around, t0, t1, capacity=len(around.t) + 2)
-        for dt, w, f in zip(*(np.asarray(x) for x in chunk)):
-            if dt <= 0:
-                continue
-            w, f = w - np.asarray(bg_b), f - np.asarray(ba_b)
-            R_half = R @ exp_np(0.5 * w * dt)
-            a = R_half @ f
+        dts, w, f = (np.asarray(x) for x in chunk)
+        moved = dts > 0
+        dts, w, f = dts[moved], w[moved] - np.asarray(bg_b), f[moved] - np.asarray(ba_b)
+        halves, steps = exp_batch(0.5 * w * dts[:, None]), exp_batch(w * dts[:, None])
+        for dt, f_j, half, full in zip(dts, f, halves, steps):
+            a = R @ half @ f_j
             dp = dp + dv * dt + 0.5 * a * dt**2
             dv = dv + a * dt
-            R = R @ exp_np(w * dt)
+            R = R @ full
         out_R.append(R)
         out_p.append(dp)
     return np.asarray(out_R), np.asarray(out_p)
@@ -100,36 +100,63 @@ def bias_jacobians(imu: ImuSamples, t_frames, eps: float = 1e-6):
     return Theta, Pg, Pa
 
 
-def _feature_equations(obs, t_rel, R_k, dp_k, R_bc, p_bc):
-    """``A p_f + B y = c``: the two equations of each observation in ``obs`` (list of (frame
-    index, xy))."""
-    A, B, c = [], [], []
-    for k, (x, y) in obs:
-        N = np.array([[1.0, 0.0, -x], [0.0, 1.0, -y]]) @ (R_k[k] @ R_bc).T
-        A.append(N)
-        B.append(-N @ np.hstack([t_rel[k] * np.eye(3), 0.5 * t_rel[k] ** 2 * np.eye(3)]))
-        c.append(N @ (dp_k[k] + R_k[k] @ p_bc))
-    return np.vstack(A), np.vstack(B), np.concatenate(c)
+class _Observations(NamedTuple):
+    """The observations of ``tracks`` (feature id -> list of (frame index, xy)) as arrays, in
+    the order of ``ids``."""
+
+    ids: list  # feature ids
+    feature: np.ndarray  # (n,) int, index in ``ids`` of each observation's feature
+    slot: np.ndarray  # (n,) int, the observation's place in its track
+    k: np.ndarray  # (n,) int, frame index
+    xy: np.ndarray  # (n, 2) undistorted normalized coordinates
+
+
+def _observations(tracks: dict, ids) -> _Observations:
+    """`_Observations` of the features ``ids`` of ``tracks``."""
+    ids = list(ids)
+    rows = [(j, s, kk, xy) for j, i in enumerate(ids) for s, (kk, xy) in enumerate(tracks[i])]
+    j, slot, k = (np.array([r[n] for r in rows], dtype=int) for n in range(3))
+    return _Observations(ids, j, slot, k, np.array([r[3] for r in rows], float).reshape(-1, 2))
 
 
 def _reduced_system(tracks: dict, t_rel, R_k, dp_k, R_bc, p_bc):
     """The linear normal equations ``M y = m`` in ``y = [v0, g]`` with every feature
-    eliminated, and each feature's point as a function of ``y``: ``p_f = P_f (c_f - B_f y)``;
-    ``tracks``: feature id -> list of (frame index, xy) with 3 observations or more."""
-    M, m, points = np.zeros((6, 6)), np.zeros(6), {}
-    for i, obs in tracks.items():
-        A, B, c = _feature_equations(obs, t_rel, R_k, dp_k, R_bc, p_bc)
-        A_pinv = np.linalg.pinv(A)
-        proj = np.eye(len(c)) - A @ A_pinv  # the residual space of the point
-        M += B.T @ proj @ B
-        m += B.T @ proj @ c
-        points[i] = (A_pinv, B, c)
-    return M, m, points
+    eliminated, and each feature's point as a function of ``y``: ``p_f = A_f^+ (c_f - B_f y)``
+    (`_points_at`); ``tracks``: feature id -> list of (frame index, xy) with 3 observations or
+    more. Each observation ``(x, y)`` in frame ``k`` gives the two equations ``A p_f + B y =
+    c``: ``A = [[1, 0, -x], [0, 1, -y]] (R_k R_bc)^T``, ``B = -A [t_k I, t_k^2 / 2 I]``, ``c =
+    A (dp_k + R_k p_bc)``; each feature's rows are stacked, padded with zero rows to the
+    longest track, and eliminated with the pseudo-inverse of its ``A``."""
+    obs = _observations(tracks, tracks)
+    t = t_rel[obs.k]
+    zero, one = np.zeros(len(t)), np.ones(len(t))
+    N = np.stack([np.stack([one, zero, -obs.xy[:, 0]], -1),
+                  np.stack([zero, one, -obs.xy[:, 1]], -1)], -2) @ np.swapaxes(
+        R_k[obs.k] @ R_bc, 1, 2)
+    lever = np.concatenate([t[:, None, None] * np.eye(3), 0.5 * t[:, None, None] ** 2 * np.eye(3)],
+                           axis=2)
+    A = np.zeros((len(obs.ids), max((len(o) for o in tracks.values()), default=0), 2, 3))
+    B = np.zeros(A.shape[:3] + (6,))
+    c = np.zeros(A.shape[:3])
+    A[obs.feature, obs.slot] = N
+    B[obs.feature, obs.slot] = -N @ lever
+    c[obs.feature, obs.slot] = np.einsum("nij,nj->ni", N, dp_k[obs.k] + R_k[obs.k] @ p_bc)
+    F, rows = A.shape[0], 2 * A.shape[1]
+    A, B, c = A.reshape(F, rows, 3), B.reshape(F, rows, 6), c.reshape(F, rows)
+    A_pinv = np.linalg.pinv(A)
+    # B and c in the residual space of each point: (I - A A^+) B, (I - A A^+) c
+    B_res = B - A @ (A_pinv @ B)
+    c_res = c - np.einsum("fij,fj->fi", A, np.einsum("fij,fj->fi", A_pinv, c))
+    M = np.einsum("fri,frj->ij", B, B_res)
+    m = np.einsum("fri,fr->i", B, c_res)
+    return M, m, (obs.ids, A_pinv, B, c)
 
 
-def _points_at(points: dict, y) -> dict:
+def _points_at(points, y) -> dict:
     """Each feature's point at ``y = [v0, g]`` (6,), from `_reduced_system`'s ``points``."""
-    return {i: A_pinv @ (c - B @ y) for i, (A_pinv, B, c) in points.items()}
+    ids, A_pinv, B, c = points
+    p_f = np.einsum("fij,fj->fi", A_pinv, c - B @ y)
+    return dict(zip(ids, p_f))
 
 
 class Preintegrated(NamedTuple):
@@ -150,76 +177,82 @@ def _refine(tracks: dict, p_f: dict, y, pre: Preintegrated, R_bc, p_bc, gravity:
     plane; the biases with a zero-mean prior of std ``prior_sigma`` (2,)) and the points, each
     point eliminated per feature (Schur complement); Huber weights past 2 sigma. Returns (y,
     points, RMS reprojection error, the information of ``y`` on the tangent plane and that
-    plane's basis (12, 11)); a point that falls behind a camera is dropped."""
-    y, p_f, rms = y.copy(), dict(p_f), np.inf
-    eye = np.eye(3)
+    plane's basis (12, 11)); a feature with a point behind a camera (depth under 5 cm) is
+    dropped. Every observation at once (arrays over observations, sums per feature), not one
+    at a time: the same equations."""
+    ids, feature, _, k, xy = _observations(tracks, p_f)
+    points = np.array([p_f[i] for i in ids]).reshape(-1, 3)
+    t = pre.t_rel[k]
+    alive = np.ones(len(ids), dtype=bool)
+    y, rms = y.copy(), np.inf
     prior = np.diag(np.repeat(1.0 / np.asarray(prior_sigma) ** 2, 3))
     for _ in range(iterations):
         basis = np.zeros((12, 11))
-        basis[:3, :3], basis[6:, 5:] = eye, np.eye(6)
+        basis[:3, :3], basis[6:, 5:] = np.eye(3), np.eye(6)
         basis[3:6, 3:5] = np.linalg.svd(y[None, 3:6])[2][1:].T  # tangent of |g| = gravity
         S = basis[6:].T @ prior @ basis[6:]
         b = -basis[6:].T @ prior @ y[6:]
-        parts, sq, n = {}, 0.0, 0
-        for i, obs in tracks.items():
-            J_f, J_y, r = [], [], []
-            for k, xy in obs:
-                t = pre.t_rel[k]
-                R_k = pre.R_k[k] @ exp_np(pre.Theta[k] @ y[6:9])
-                p_k = y[:3] * t + 0.5 * y[3:6] * t**2 + pre.dp_k[k] + pre.Pg[k] @ y[6:9] \
-                    + pre.Pa[k] @ y[9:12]
-                u = R_k.T @ (p_f[i] - p_k)
-                X, Y, Z = R_bc.T @ (u - p_bc)
-                if Z < 0.05:
-                    break
-                D = np.array([[1.0, 0.0, -X / Z], [0.0, 1.0, -Y / Z]]) / (Z * sigma) @ R_bc.T
-                J_f.append(D @ R_k.T)
-                J_y.append(D @ np.hstack([-R_k.T * t, -R_k.T * (0.5 * t**2),
-                                          skew_np(u) @ pre.Theta[k] - R_k.T @ pre.Pg[k],
-                                          -R_k.T @ pre.Pa[k]]))
-                r.append((np.asarray(xy) - [X / Z, Y / Z]) / sigma)
-            else:
-                J_f, J_y, r = np.vstack(J_f), np.vstack(J_y) @ basis, np.concatenate(r)
-                e = np.linalg.norm(r.reshape(-1, 2), axis=1)
-                w = np.repeat(np.where(e <= 2.0, 1.0, 2.0 / np.maximum(e, 1e-300)), 2)
-                # pinv: a point seen without parallax leaves its depth free, not singular
-                H_ff_inv = np.linalg.pinv(J_f.T @ (w[:, None] * J_f), hermitian=True)
-                H_fy = J_f.T @ (w[:, None] * J_y)
-                g_f = J_f.T @ (w * r)
-                S += J_y.T @ (w[:, None] * J_y) - H_fy.T @ H_ff_inv @ H_fy
-                b += J_y.T @ (w * r) - H_fy.T @ H_ff_inv @ g_f
-                parts[i] = (H_ff_inv, H_fy, g_f)
-                sq, n = sq + float(r @ r), n + len(r)
-                continue
-            p_f.pop(i)
-        tracks = {i: tracks[i] for i in p_f}
-        rms = sigma * np.sqrt(sq / max(n, 1))
+        # each frame's rotation and position at the biases, then each observation
+        R_k = np.einsum("kij,kjl->kil", pre.R_k, exp_batch(pre.Theta @ y[6:9]))[k]
+        p_k = (np.outer(pre.t_rel, y[:3]) + 0.5 * np.outer(pre.t_rel**2, y[3:6]) + pre.dp_k
+               + pre.Pg @ y[6:9] + pre.Pa @ y[9:12])[k]
+        u = np.einsum("nji,nj->ni", R_k, points[feature] - p_k)
+        X, Y, Z = ((u - p_bc) @ R_bc).T
+        behind = np.zeros(len(ids), dtype=bool)
+        behind[feature[Z < 0.05]] = True
+        alive &= ~behind
+        used = alive[feature]
+        Z = np.where(used, Z, 1.0)
+        zero, one = np.zeros_like(Z), np.ones_like(Z)
+        D = np.stack([np.stack([one, zero, -X / Z], -1), np.stack([zero, one, -Y / Z], -1)],
+                     -2) / (Z * sigma)[:, None, None] @ R_bc.T
+        R_kT = np.swapaxes(R_k, 1, 2)
+        J_f = D @ R_kT
+        J_y = D @ np.concatenate([-R_kT * t[:, None, None], -R_kT * (0.5 * t**2)[:, None, None],
+                                  skew_batch(u) @ pre.Theta[k] - R_kT @ pre.Pg[k],
+                                  -R_kT @ pre.Pa[k]], axis=2) @ basis
+        r = (xy - np.column_stack([X, Y]) / Z[:, None]) / sigma
+        e = np.linalg.norm(r, axis=1)
+        w = np.where(e <= 2.0, 1.0, 2.0 / np.maximum(e, 1e-300)) * used
+        H_ff, H_fy, g_f = (np.zeros((len(ids), 3, n)) for n in (3, 11, 1))
+        np.add.at(H_ff, feature, np.einsum("n,nai,naj->nij", w, J_f, J_f))
+        np.add.at(H_fy, feature, np.einsum("n,nai,naj->nij", w, J_f, J_y))
+        np.add.at(g_f, feature, np.einsum("n,nai,na->ni", w, J_f, r)[:, :, None])
+        # pinv: a point seen without parallax leaves its depth free, not singular
+        H_ff_inv = np.linalg.pinv(H_ff, hermitian=True) * alive[:, None, None]
+        H_yf_inv = np.swapaxes(H_fy, 1, 2) @ H_ff_inv
+        S += np.einsum("n,nai,naj->ij", w, J_y, J_y) - np.einsum("fia,faj->ij", H_yf_inv, H_fy)
+        b += np.einsum("n,nai,na->i", w, J_y, r) - np.einsum("fia,fa->i", H_yf_inv, g_f[:, :, 0])
+        rms = sigma * np.sqrt(np.sum(r[used] ** 2) / max(2 * np.sum(used), 1))
         step = np.linalg.lstsq(S, b, rcond=None)[0]
-        for i, (H_ff_inv, H_fy, g_f) in parts.items():
-            p_f[i] = p_f[i] + H_ff_inv @ (g_f - H_fy @ step)
+        points = points + (H_ff_inv @ (g_f - H_fy @ step[:, None]))[:, :, 0]
         y = y + basis @ step
         y[3:6] *= gravity / np.linalg.norm(y[3:6])
-    return y, p_f, rms, S, basis
+    return y, {i: points[j] for j, i in enumerate(ids) if alive[j]}, rms, S, basis
 
 
-def skew_np(v) -> np.ndarray:
-    """``[v x]`` of a 3-vector (numpy)."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+def skew_batch(v) -> np.ndarray:
+    """``[v x]`` (..., 3, 3) of 3-vectors (..., 3) (numpy)."""
+    zero = np.zeros_like(v[..., 0])
+    return np.stack([np.stack([zero, -v[..., 2], v[..., 1]], -1),
+                     np.stack([v[..., 2], zero, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], zero], -1)], -2)
+
+
+def exp_batch(phi) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of rotation vectors (..., 3) (rad), numpy."""
+    theta = np.linalg.norm(phi, axis=-1)[..., None, None]
+    K = skew_batch(phi)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    c = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * K + c * K @ K
 
 
 def _small_log(R) -> np.ndarray:
     """Rotation vector of a rotation matrix near the identity (rad; first order)."""
     return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-
-
-def exp_np(phi) -> np.ndarray:
-    """Rotation matrix of a rotation vector (rad), numpy (host-side loops: no JAX dispatch)."""
-    theta = float(np.linalg.norm(phi))
-    K = skew_np(phi)
-    if theta < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return (np.eye(3) + np.sin(theta) / theta * K
-            + (1.0 - np.cos(theta)) / theta**2 * K @ K)
 
 
 def gravity_on_sphere(A, a, gravity: float) -> np.ndarray:
