@@ -68,7 +68,7 @@ def prefetched(items: Iterable, depth: int = 4) -> Iterator:
     """``items`` (e.g. a sequence's `Frame` s) produced on a reader thread up to ``depth``
     ahead, so that reading and decoding (OpenCV and file reads release the GIL) overlap the
     filter; an exception the reader meets is raised here, where its item would have come.
-    Closing the iterator stops the reader."""
+    Closing the iterator stops the reader and waits for it (at most its current item)."""
     channel: queue.Queue = queue.Queue(maxsize=depth)
     stop = threading.Event()
 
@@ -91,7 +91,8 @@ def prefetched(items: Iterable, depth: int = 4) -> Iterator:
             return
         send((False, None))
 
-    threading.Thread(target=reader, daemon=True, name="msckf-jax-reader").start()
+    thread = threading.Thread(target=reader, daemon=True, name="msckf-jax-reader")
+    thread.start()
     try:
         while True:
             ok, value = channel.get()
@@ -103,3 +104,4 @@ def prefetched(items: Iterable, depth: int = 4) -> Iterator:
                 raise value
     finally:
         stop.set()
+        thread.join()  # not left inside OpenCV while the process exits (it aborted there)

@@ -369,6 +369,10 @@ class OnlineFrontend:
         self.seconds = {"read": 0.0, "frontend": 0.0}
         self.featureless_frames = 0
 
+    def close(self) -> None:
+        """Stop the reader thread (`prefetched`) and wait for it."""
+        self.frames.close()
+
     def _image(self, k: int) -> PreparedImage:
         start = time.perf_counter()
         item = next((item for item in self.frames if item[0].t >= self.frame_t[k] - 1e-9), None)

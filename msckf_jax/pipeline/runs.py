@@ -186,9 +186,12 @@ def run_dataset(dataset, config_path=None, gt_path=None, init=None, out_dir="out
                     f"frames), first after t = {frame_t[np.argmax(gaps)]:.3f} s; the filter "
                     "propagates across them")
     frontend = OnlineFrontend(sequence, config, imu)
-    with opencv_threads(1):  # the filter's programs run on the other core meanwhile
-        run = execute(config, sequence.source, imu, frame_t, frontend, gt,
-                      gt_path or sequence.source, init, out_dir, show_progress)
+    try:
+        with opencv_threads(1):  # the filter's programs run on the other core meanwhile
+            run = execute(config, sequence.source, imu, frame_t, frontend, gt,
+                          gt_path or sequence.source, init, out_dir, show_progress)
+    finally:  # also when the run fails: no reader left decoding while the process exits
+        frontend.close()
     run.metrics["seconds"] = {  # the reader decodes and finds corners, the frontend tracks,
         "reading": round(frontend.seconds["read"], 3),  # each on its own thread, meanwhile
         "frontend": round(frontend.seconds["frontend"], 3),

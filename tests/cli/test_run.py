@@ -5,6 +5,7 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 
 import cv2
 import numpy as np
@@ -17,6 +18,8 @@ from msckf_jax.core.state import nav_state
 from msckf_jax.datasets import shipped
 from msckf_jax.datasets.bags import write_ros1_bag
 from msckf_jax.datasets.euroc import EurocSequence
+from msckf_jax.errors import NotInitializedError
+from msckf_jax.pipeline import runs
 from msckf_jax.pipeline.online import Divergence, divergence
 
 MICRO = shipped("euroc_v1_01_micro")
@@ -173,6 +176,19 @@ def test_not_still_for_static_init(asl, tmp_path, capsys):
         shaken.append(",".join(v))
     path.write_text("\n".join([header, *shaken]) + "\n")
     _expect_error(capsys, _run(asl, tmp_path / "o"), "not still")
+
+
+def test_a_failed_start_leaves_no_reader_running(asl, tmp_path, capsys, monkeypatch):
+    """A start that fails after the images were read ahead (a dynamic start's look-ahead) ends
+    in the one-line error with the reader thread stopped: one left inside OpenCV while the
+    process exits aborted it (exit code 134 instead of 2)."""
+    def failing_start(init, imu, t_first, gt, gt_source, config, features=None, frame_t=None):
+        features(0)
+        raise NotInitializedError("dynamic initialization: refused")
+
+    monkeypatch.setattr(runs, "start_state", failing_start)
+    _expect_error(capsys, _run(asl, tmp_path / "o"), "refused")
+    assert not [t for t in threading.enumerate() if t.name == "msckf-jax-reader"]
 
 
 def test_divergence_detection(config):

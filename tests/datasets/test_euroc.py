@@ -35,7 +35,7 @@ def test_reader_errors_name_the_missing_file(tmp_path):
 
 def test_prefetched_frames_keep_order_errors_and_stop_when_closed():
     """Read ahead on a thread: the same items in order, the reader's error raised where its
-    item would have come, and closing the iterator stops the reader."""
+    item would have come, and closing the iterator stops the reader and waits for it."""
     assert list(prefetched(iter(range(50)), depth=3)) == list(range(50))
 
     def failing():
@@ -57,8 +57,6 @@ def test_prefetched_frames_keep_order_errors_and_stop_when_closed():
 
     stream = prefetched(endless(), depth=2)
     assert [next(stream), next(stream)] == [0, 1]
-    stream.close()
-    for thread in threading.enumerate():
-        if thread.name == "msckf-jax-reader":
-            thread.join(timeout=2.0)
+    stream.close()  # returns once the reader has stopped: none left running at exit
+    assert not [t for t in threading.enumerate() if t.name == "msckf-jax-reader"]
     assert len(read) <= 2 + 2 + 1  # taken, queued, and the one the reader held
