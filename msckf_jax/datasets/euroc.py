@@ -43,10 +43,13 @@ def image_index(root, camera: str = "cam0") -> list[tuple[int, Path]]:
 
 
 def read_image(path: Path) -> np.ndarray:
-    """uint8 grey image (H, W); `InputError` naming the file when missing or unreadable."""
+    """uint8 grey image (H, W); `InputError` naming the file when missing or unreadable (a
+    missing one found before OpenCV, which would log its own warning)."""
+    if not Path(path).is_file():
+        raise InputError(f"{path}: missing")
     image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if image is None:
-        raise InputError(f"{path}: missing or not an image")
+        raise InputError(f"{path}: not an image")
     return image
 
 

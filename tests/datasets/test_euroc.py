@@ -29,8 +29,11 @@ def test_reader_streams_the_shipped_frames(frames):
 def test_reader_errors_name_the_missing_file(tmp_path):
     with pytest.raises(InputError, match="cam0/data.csv"):
         next(iter_images(tmp_path))
-    with pytest.raises(InputError, match="nothere.png"):
+    with pytest.raises(InputError, match="nothere.png: missing"):
         read_image(tmp_path / "nothere.png")
+    (tmp_path / "broken.png").write_bytes(b"not a png")
+    with pytest.raises(InputError, match="broken.png: not an image"):
+        read_image(tmp_path / "broken.png")
 
 
 def test_prefetched_frames_keep_order_errors_and_stop_when_closed():
