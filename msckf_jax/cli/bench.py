@@ -220,7 +220,9 @@ def _process(args, env, log) -> float:
 
 def bench_end_to_end(seconds: float = 60.0) -> dict:
     """The whole ``msckf-jax run --init gt`` process on a rendered ``seconds`` s, 20 Hz, 752x480
-    recording, twice: first with an empty compilation cache, then with the one it filled."""
+    recording, twice: first with an empty compilation cache, then with the one it filled; and
+    a third run with the default start (``auto``: the recording starts in flight, so a dynamic
+    initialization)."""
     with tempfile.TemporaryDirectory(prefix="msckf_jax_bench_") as tmp:
         env = {**os.environ, "MSCKF_JAX_CACHE_DIR": str(Path(tmp) / "cache")}
         log = Path(tmp) / "stderr.txt"
@@ -229,15 +231,18 @@ def bench_end_to_end(seconds: float = 60.0) -> dict:
         first_s, second_s = (
             _process(["run", tmp, "--init", "gt", "--out", str(Path(tmp) / f"out{k}")], env, log)
             for k in range(2))
-        first, metrics = (json.loads((Path(tmp) / f"out{k}" / "metrics.json").read_text())
-                          for k in range(2))
+        auto_s = _process(["run", tmp, "--out", str(Path(tmp) / "out2")], env, log)
+        first, metrics, auto = (json.loads((Path(tmp) / f"out{k}" / "metrics.json").read_text())
+                                for k in range(3))
     split = metrics["seconds"]
     return {"e2e_seconds": seconds, "e2e_first_run_s": first_s, "e2e_second_run_s": second_s,
             "e2e_realtime_factor": seconds / second_s,
             "e2e_first_peak_mb": first["peak_memory_mb"],  # compilation included
             "e2e_second_peak_mb": metrics["peak_memory_mb"],  # the whole process, plot too
             "e2e_reading_s": split["reading"], "e2e_frontend_s": split["frontend"],
-            "e2e_backend_s": split["backend"], "e2e_ate_m": metrics["ate_rmse_m"]}
+            "e2e_backend_s": split["backend"], "e2e_ate_m": metrics["ate_rmse_m"],
+            "e2e_default_init_run_s": auto_s, "e2e_default_init": auto["init_method"],
+            "e2e_default_init_ate_m": auto["ate_rmse_m"]}
 
 
 def run_bench(args) -> int:
@@ -254,7 +259,8 @@ def run_bench(args) -> int:
         parts.append(lambda c: bench_end_to_end(args.e2e_seconds))
     for part in parts:
         results = part(config)
-        print(", ".join(f"{k} {v:.4g}" for k, v in results.items()), flush=True)
+        print(", ".join(f"{k} {v}" if isinstance(v, str) else f"{k} {v:.4g}"
+                        for k, v in results.items()), flush=True)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak_memory_mb {peak_mb:.0f}")
     return 0
