@@ -35,7 +35,7 @@ dynamic_init:              # --init auto when the IMU is not still at the start
   max_delay_s: 10.0        # s, later windows are tried up to this long after the first frame
 calibration:               # camera-IMU; t_imu = t_cam + time_offset_s
   extrinsics: false        # estimate camera.T_body_cam online
-  time_offset: false       # estimate time_offset_s online
+  time_offset: true        # estimate time_offset_s online
   time_offset_s: 0.0       # s (Kalibr: timeshift_cam_imu)
   sigma_rotation_deg: 1.0  # deg, prior std per axis when estimated
   sigma_translation_m: 0.02  # m, prior std per axis when estimated

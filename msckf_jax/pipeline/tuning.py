@@ -56,10 +56,13 @@ at the datasheet's, a larger process noise would compensate for the too-wide pri
 loss averaged over a batch of sequences (`lax.map`). One direction the gradient cannot see:
 every noise and sigma value times a common factor leaves the Kalman gain unchanged, and only
 the gate's decisions (constants to the gradient, or Huber weights where features reach the
-quantile) depend on it. `tune` searches that factor on the loss of the filter as configured,
-before Adam and around its result. `tune_tracks` tunes on feature-track files cut into
-segments, with a train / held-out split. The helpers at the end (`prepared`,
-`replay_ate`, `scaled`, `log_distance`) serve ``msckf-jax tune-study`` and notebook 03.
+quantile) depend on it (exactly so with no calibration state estimated: the calibration's
+prior sigmas are not tuned, so with the clock offset estimated, the default, the factor
+moves the loss a little, 3 % at 7x on 4 s of the real tracks). `tune` searches that factor
+on the loss of the filter as configured, before Adam and around its result. `tune_tracks`
+tunes on feature-track files cut into segments, with a train / held-out split. The helpers
+at the end (`prepared`, `replay_ate`, `scaled`, `log_distance`) serve ``msckf-jax
+tune-study`` and notebook 03.
 """
 
 import dataclasses

@@ -58,11 +58,14 @@ def test_run_asl_and_bag_agree(asl, tmp_path, config, capsys):
     assert set(metrics["seconds"]) == {"reading", "frontend", "backend"}
     assert 100 < metrics["peak_memory_mb"] < 24 * 1024  # MiB: jax alone holds over 100
     assert metrics["init_method"] == "static"  # --init auto on a still start
-    # not estimated, the calibration written is the configured one, with std 0
+    # the extrinsic, not estimated, is written as configured with std 0; the clock offset,
+    # estimated by default, is not observable from a still camera: its prior value and std
     calib = yaml.safe_load((tmp_path / "a" / "calibration.yaml").read_text())
     np.testing.assert_allclose(calib["T_body_cam"], config.camera.T_body_cam, atol=1e-12)
-    assert calib["time_offset_s"] == config.calibration.time_offset_s
-    assert calib["sigma_time_offset_s"] == 0.0
+    assert calib["sigma_rotation_deg"] == [0.0, 0.0, 0.0]
+    assert calib["time_offset_s"] == pytest.approx(config.calibration.time_offset_s, abs=1e-5)
+    assert calib["sigma_time_offset_s"] == pytest.approx(config.calibration.sigma_time_offset_s,
+                                                         rel=0.05)
     assert (tmp_path / "a" / "trajectory.png").stat().st_size > 10_000
     assert "trajectory.png" in capsys.readouterr().out
 

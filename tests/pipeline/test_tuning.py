@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from msckf_jax import cli
-from msckf_jax.config import NoiseParams, load_config
+from msckf_jax.config import NoiseParams, load_config, with_calibration
 from msckf_jax.datasets import DEMO_GT
 from msckf_jax.datasets.tracks import write_tracks
 from msckf_jax.pipeline import tuning
@@ -107,12 +107,14 @@ def test_nll_tuning_recovers_from_either_side(config, losses, factor):
 
 
 def test_common_factor_is_searched_on_the_filter_as_configured(real_part, config):
-    """Every noise and sigma value times one factor leaves the Kalman gain as it is. On the
-    real 4 s part no feature comes near the gate at 7x, so the filter's loss at 7x equals the
-    datasheet's (the gradient has nothing to follow along that direction); at 1/7x the gate
-    rejects features and the loss is about 12x. From 1/7x the search finds a factor that
-    brings it back within 1.1x the datasheet's."""
-    search = tuning.loss_function("ate", config, orientation_weight=1.0, as_configured=True)
+    """Every noise and sigma value times one factor leaves the Kalman gain as it is (with no
+    calibration state estimated: their prior sigmas are not among them). On the real 4 s part
+    no feature comes near the gate at 7x, so the filter's loss at 7x equals the datasheet's
+    (the gradient has nothing to follow along that direction); at 1/7x the gate rejects
+    features and the loss is about 12x. From 1/7x the search finds a factor that brings it
+    back within 1.1x the datasheet's."""
+    plain = with_calibration(config, time_offset=False)
+    search = tuning.loss_function("ate", plain, orientation_weight=1.0, as_configured=True)
     batch = tuning.batch_data([real_part])
 
     def value(noise, factors=(1.0,)):
