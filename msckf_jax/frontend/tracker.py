@@ -107,10 +107,9 @@ def prepare_image(config: TrackerConfig, image: np.ndarray,
                   timings: dict | None = None) -> PreparedImage:
     """S1 (CLAHE when configured) and FAST over the whole prepared image: the part of a frame's
     work that needs no tracks (the online frontend runs it on its reader thread, ahead of the
-    tracking). The detection takes the best corner of each free cell of its finest grid
-    (``min_distance_px``) inside the border, so only those are kept: of each cell, the best
-    inside the border (`features.best_of_each_cell`); a free cell's is then the one FAST
-    would have kept given the mask of the free cells' pixels."""
+    tracking), keeping of each cell of the detection's finest grid (``min_distance_px``) only
+    its best corner inside the border (`features.best_of_each_cell`): the one corner the
+    detection can take from a free cell, the one FAST keeps given the mask of its pixels."""
     with _stage(timings, "pyramid"):
         if config.use_clahe:
             tiles = (config.clahe_tiles, config.clahe_tiles)

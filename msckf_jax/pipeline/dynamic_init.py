@@ -214,18 +214,18 @@ def _refine(tracks: dict, p_f: dict, y, pre: Preintegrated, R_bc, p_bc, gravity:
         r = (xy - np.column_stack([X, Y]) / Z[:, None]) / sigma
         e = np.linalg.norm(r, axis=1)
         w = np.where(e <= 2.0, 1.0, 2.0 / np.maximum(e, 1e-300)) * used
-        H_ff, H_fy, g_f = (np.zeros((len(ids), 3, n)) for n in (3, 11, 1))
+        H_ff, H_fy, g_f = (np.zeros((len(ids),) + shape) for shape in ((3, 3), (3, 11), (3,)))
         np.add.at(H_ff, feature, np.einsum("n,nai,naj->nij", w, J_f, J_f))
         np.add.at(H_fy, feature, np.einsum("n,nai,naj->nij", w, J_f, J_y))
-        np.add.at(g_f, feature, np.einsum("n,nai,na->ni", w, J_f, r)[:, :, None])
+        np.add.at(g_f, feature, np.einsum("n,nai,na->ni", w, J_f, r))
         # pinv: a point seen without parallax leaves its depth free, not singular
         H_ff_inv = np.linalg.pinv(H_ff, hermitian=True) * alive[:, None, None]
         H_yf_inv = np.swapaxes(H_fy, 1, 2) @ H_ff_inv
         S += np.einsum("n,nai,naj->ij", w, J_y, J_y) - np.einsum("fia,faj->ij", H_yf_inv, H_fy)
-        b += np.einsum("n,nai,na->i", w, J_y, r) - np.einsum("fia,fa->i", H_yf_inv, g_f[:, :, 0])
+        b += np.einsum("n,nai,na->i", w, J_y, r) - np.einsum("fia,fa->i", H_yf_inv, g_f)
         rms = sigma * np.sqrt(np.sum(r[used] ** 2) / max(2 * np.sum(used), 1))
         step = np.linalg.lstsq(S, b, rcond=None)[0]
-        points = points + (H_ff_inv @ (g_f - H_fy @ step[:, None]))[:, :, 0]
+        points = points + np.einsum("fij,fj->fi", H_ff_inv, g_f - H_fy @ step)
         y = y + basis @ step
         y[3:6] *= gravity / np.linalg.norm(y[3:6])
     return y, {i: points[j] for j, i in enumerate(ids) if alive[j]}, rms, S, basis
