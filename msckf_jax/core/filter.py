@@ -26,8 +26,10 @@ from msckf_jax.core.window import clear_rows, marginalize, record_observations
 
 
 class Filter(NamedTuple):
-    """``init(nav, noise, calib=None) -> state`` (``calib``: a `Calibration` to start from,
-    default the configured one); ``propagate(state, chunk, noise)``;
+    """``init(nav, noise, calib=None, omega_b=None) -> state`` (``calib``: a `Calibration` to
+    start from, default the configured one; ``omega_b``: the gyro's rate at ``nav.t``, rad/s,
+    which moves the first clone over the clock offset, default 0);
+    ``propagate(state, chunk, noise)``;
     ``on_frame(state, plan, noise) -> (state, report)``; all three jitted.
 
     ``on_frame`` drops lost landmarks and tries the zero-velocity update (``before``), runs
@@ -57,10 +59,11 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
     offset0 = ccfg.time_offset_s
     hold_sigma = ccfg.fej_hold_sigma()
 
-    def init(nav: NavState, noise, calib: Calibration | None = None) -> FilterState:
+    def init(nav: NavState, noise, calib: Calibration | None = None,
+             omega_b=None) -> FilterState:
         calib = calibration(camera.R_bc, camera.p_bc, offset0) if calib is None else calib
         return initial_state(nav, noise, fcfg.max_clones, fcfg.max_features, L, calib,
-                             calib_sigma)
+                             calib_sigma, omega_b)
 
     def propagate(state, chunk, noise):
         return ins.propagate(state, chunk, noise, gravity, fcfg.fej)

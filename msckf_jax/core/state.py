@@ -231,13 +231,15 @@ def initial_covariance(noise, max_clones: int, max_landmarks: int = 0,
 
 def initial_state(nav: NavState, noise, max_clones: int, max_features: int,
                   max_landmarks: int = 0, calib: Calibration | None = None,
-                  calib_sigma=NO_CALIBRATION_PRIOR) -> FilterState:
+                  calib_sigma=NO_CALIBRATION_PRIOR, omega_b=None) -> FilterState:
     """Filter state with an empty window, no tracks or landmarks, and the configured initial
     uncertainty; ``calib`` (default: identity extrinsic, no offset) with prior std
-    ``calib_sigma`` (7,)."""
+    ``calib_sigma`` (7,); ``omega_b`` (3,) rad/s: the measured body rate at ``nav.t`` (the
+    first clone is moved over the offset with it; default 0)."""
     tracks = TrackTable(jnp.zeros((max_features, max_clones, 2)),
                         jnp.zeros((max_features, max_clones), dtype=bool))
     calib = calibration(np.eye(3), np.zeros(3), 0.0) if calib is None else calib
-    return FilterState(nav, nav, calib, jnp.zeros(3), empty_window(max_clones),
+    omega_b = jnp.zeros(3) if omega_b is None else jnp.asarray(omega_b, dtype=jnp.float64)
+    return FilterState(nav, nav, calib, omega_b, empty_window(max_clones),
                        initial_covariance(noise, max_clones, max_landmarks, calib_sigma),
                        tracks, empty_landmarks(max_landmarks))

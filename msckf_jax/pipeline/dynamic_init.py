@@ -13,8 +13,10 @@ gravity by a Lagrange multiplier (a trust-region subproblem, solved by bisection
 linear system of OpenVINS's dynamic initializer (after Dong-Si and Mourikis, and Martinelli's
 closed form). Alone it is biased by pixel noise (the noise multiplies the unknowns: 1 px gave
 1 m/s of velocity error on a simulated flight), so it only starts a Gauss-Newton refinement of
-the reprojection errors over the points, ``v0``, ``g`` and both biases (priors from the
-config's initial sigmas), whose information also gives the start's uncertainty. A solution is
+the reprojection errors over the points, ``v0``, ``g``, both biases (priors from the
+config's initial sigmas) and, where ``calibration.time_offset`` is set, the camera-IMU clock
+offset (prior ``calibration.sigma_time_offset_s``; the start then hands the filter the offset
+found), whose information also gives the start's uncertainty. A solution is
 accepted or refused on the first ``dynamic_init.window_s``, then refined over
 ``dynamic_init.refine_window_s`` (`_extended`).
 
@@ -36,7 +38,7 @@ from msckf_jax.core.geometry import level_rotation, rot_to_quat
 from msckf_jax.core.state import NavState, nav_state
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.errors import NotInitializedError
-from msckf_jax.pipeline.planning import imu_around, imu_chunks
+from msckf_jax.pipeline.planning import gyro_at, imu_around, imu_chunks
 
 
 class DynamicInit(NamedTuple):
@@ -48,6 +50,8 @@ class DynamicInit(NamedTuple):
     gravity_error: float  # relative: | |g unconstrained| / gravity - 1 |, linear solution
     reprojection_px: float  # RMS reprojection error after the refinement
     sigma: dict  # ``noise.init_sigma_*`` name -> the solution's std (from its information)
+    time_offset_s: float  # s, the camera-IMU clock offset found (``calibration.time_offset_s``
+    #   where it is not estimated: ``calibration.time_offset`` false)
 
 
 def excitation(imu: ImuSamples, t0: float, t1: float, block_s: float = 0.1) -> float:
@@ -62,11 +66,11 @@ def excitation(imu: ImuSamples, t0: float, t1: float, block_s: float = 0.1) -> f
 
 
 def preintegrate(imu: ImuSamples, t_frames, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0, 0.0)):
-    """``R_k`` (b_k -> b0) and ``dp_k`` (m, in b0) at each of ``t_frames`` (s)
-    from the first, with the gyro drift ``bg_b`` and accel bias ``ba_b`` taken out, gravity
-    excluded (midpoint intervals of `imu_chunks`)."""
+    """``R_k`` (b_k -> b0), ``dv_k`` (m/s) and ``dp_k`` (m, both in b0) at each of
+    ``t_frames`` (s) from the first, with the gyro drift ``bg_b`` and accel bias ``ba_b`` taken
+    out, gravity excluded (midpoint intervals of `imu_chunks`)."""
     R, dv, dp = np.eye(3), np.zeros(3), np.zeros(3)
-    out_R, out_p = [R], [dp]
+    out_R, out_v, out_p = [R], [dv], [dp]
     for t0, t1 in zip(t_frames[:-1], t_frames[1:]):
         around = imu_around(imu, t0, t1)
         (chunk,) = imu_chunks(*around, t0, t1, capacity=len(around.t) + 2)
@@ -80,24 +84,27 @@ def preintegrate(imu: ImuSamples, t_frames, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0
             dv = dv + a * dt
             R = R @ full
         out_R.append(R)
+        out_v.append(dv)
         out_p.append(dp)
-    return np.asarray(out_R), np.asarray(out_p)
+    return np.asarray(out_R), np.asarray(out_v), np.asarray(out_p)
 
 
 def bias_jacobians(imu: ImuSamples, t_frames, eps: float = 1e-6):
     """Sensitivities of the preintegration at each frame to the biases (finite differences,
     at zero bias): ``Theta`` (K, 3, 3) with ``R_k(bg) ~= R_k exp([Theta_k bg x])``, ``Pg``,
-    ``Pa`` (K, 3, 3) with ``dp_k(bg, ba) ~= dp_k + Pg_k bg + Pa_k ba``."""
-    R0, p0 = preintegrate(imu, t_frames)
-    Theta, Pg, Pa = (np.zeros((len(t_frames), 3, 3)) for _ in range(3))
+    ``Pa`` (K, 3, 3) with ``dp_k(bg, ba) ~= dp_k + Pg_k bg + Pa_k ba``, ``Vg``, ``Va`` the
+    same for ``dv_k``."""
+    R0, v0, p0 = preintegrate(imu, t_frames)
+    Theta, Pg, Pa, Vg, Va = (np.zeros((len(t_frames), 3, 3)) for _ in range(5))
     for j in range(3):
         e = np.zeros(3)
         e[j] = eps
-        R1, p1 = preintegrate(imu, t_frames, bg_b=e)
+        R1, v1, p1 = preintegrate(imu, t_frames, bg_b=e)
         Theta[:, :, j] = [_small_log(R) / eps for R in np.einsum("kji,kjl->kil", R0, R1)]
-        Pg[:, :, j] = (p1 - p0) / eps
-        Pa[:, :, j] = (preintegrate(imu, t_frames, ba_b=e)[1] - p0) / eps
-    return Theta, Pg, Pa
+        Pg[:, :, j], Vg[:, :, j] = (p1 - p0) / eps, (v1 - v0) / eps
+        _, v1, p1 = preintegrate(imu, t_frames, ba_b=e)
+        Pa[:, :, j], Va[:, :, j] = (p1 - p0) / eps, (v1 - v0) / eps
+    return Theta, Pg, Pa, Vg, Va
 
 
 class _Observations(NamedTuple):
@@ -164,57 +171,89 @@ class Preintegrated(NamedTuple):
 
     t_rel: np.ndarray  # (K,) s since the first frame
     R_k: np.ndarray  # (K, 3, 3) b_k -> b0
+    dv_k: np.ndarray  # (K, 3) m/s
     dp_k: np.ndarray  # (K, 3) m
+    w_k: np.ndarray  # (K, 3) rad/s, the gyro at each frame (b_k)
     Theta: np.ndarray  # (K, 3, 3) rotation per gyro drift (`bias_jacobians`)
     Pg: np.ndarray  # (K, 3, 3) position per gyro drift
     Pa: np.ndarray  # (K, 3, 3) position per accel bias
+    Vg: np.ndarray  # (K, 3, 3) velocity per gyro drift
+    Va: np.ndarray  # (K, 3, 3) velocity per accel bias
+
+
+def _projection(pre: Preintegrated, y, points, feature, k, R_bc, p_bc):
+    """Each observation's predicted undistorted normalized coordinates (n, 2) at ``y`` (13,)
+    (`_refine`) and the points ``points`` (F, 3) (m, in b0; ``feature`` (n,) and ``k`` (n,):
+    each observation's point and frame), their depths ``Z`` (n,) (m, in the camera) and the
+    Jacobians of the coordinates by the points (n, 2, 3) and by ``y`` (n, 2, 13) (taken at
+    ``Z = 1`` where ``Z`` is under 5 cm). Frame ``k``'s camera is the body's at ``t_k + dtd``:
+    its pose at ``t_k`` moved to first order over ``dtd`` by its velocity and the gyro's rate
+    there, ``u + dtd (u x w - R_k^T v_k)`` for the point ``u = R_k^T (p_f - p_k)`` in b_k."""
+    t = pre.t_rel[k][:, None, None]
+    bg, ba, td = y[6:9], y[9:12], y[12]
+    R_k = np.einsum("kij,kjl->kil", pre.R_k, exp_batch(pre.Theta @ bg))[k]
+    p_k = (np.outer(pre.t_rel, y[:3]) + 0.5 * np.outer(pre.t_rel**2, y[3:6]) + pre.dp_k
+           + pre.Pg @ bg + pre.Pa @ ba)[k]
+    v_k = (y[:3] + np.outer(pre.t_rel, y[3:6]) + pre.dv_k + pre.Vg @ bg + pre.Va @ ba)[k]
+    R_kT = np.swapaxes(R_k, 1, 2)
+    u = np.einsum("nij,nj->ni", R_kT, points[feature] - p_k)
+    v_b = np.einsum("nij,nj->ni", R_kT, v_k)
+    w_k = pre.w_k[k] - bg
+    du_td = np.cross(u, w_k) - v_b  # d/dt of u
+    shift = np.eye(3) - td * skew_batch(w_k)  # d (u + dtd du_td) / d u
+    X, Y, Z = ((u + td * du_td - p_bc) @ R_bc).T
+    Z_safe = np.where(Z >= 0.05, Z, 1.0)
+    zero, one = np.zeros_like(Z), np.ones_like(Z)
+    D = np.stack([np.stack([one, zero, -X / Z_safe], -1),
+                  np.stack([zero, one, -Y / Z_safe], -1)], -2) / Z_safe[:, None, None] @ R_bc.T
+    Theta, skew_u = pre.Theta[k], skew_batch(u)
+    J_y = D @ np.concatenate([
+        shift @ (-R_kT * t) - td * R_kT,
+        shift @ (-R_kT * (0.5 * t**2)) - td * R_kT * t,
+        shift @ (skew_u @ Theta - R_kT @ pre.Pg[k])
+        - td * (skew_u + skew_batch(v_b) @ Theta + R_kT @ pre.Vg[k]),
+        shift @ (-R_kT @ pre.Pa[k]) - td * R_kT @ pre.Va[k], du_td[:, :, None]], axis=2)
+    return np.column_stack([X, Y]) / Z_safe[:, None], Z, D @ shift @ R_kT, J_y
 
 
 def _refine(tracks: dict, p_f: dict, y, pre: Preintegrated, R_bc, p_bc, gravity: float,
             sigma: float, prior_sigma, iterations: int):
     """Gauss-Newton on the reprojection errors (normalized image units, std ``sigma``) of every
-    observation over ``y = [v0, g, bg, ba]`` (``|g|`` kept at ``gravity`` on its tangent
-    plane; the biases with a zero-mean prior of std ``prior_sigma`` (2,)) and the points, each
-    point eliminated per feature (Schur complement); Huber weights past 2 sigma. Returns (y,
+    observation over ``y = [v0, g, bg, ba, dtd]`` (``|g|`` kept at ``gravity`` on its tangent
+    plane; the biases and ``dtd`` with zero-mean priors of std ``prior_sigma`` (3,), ``dtd``
+    held at its value where its std is 0) and the points, each point eliminated per feature
+    (Schur complement); Huber weights past 2 sigma. ``dtd`` (s) is the clock offset's error:
+    frame ``k``'s image was taken at ``t_k + dtd`` (`_projection`). Returns (y,
     points, RMS reprojection error, the information of ``y`` on the tangent plane and that
-    plane's basis (12, 11)); a feature with a point behind a camera (depth under 5 cm) is
-    dropped. Every observation at once (arrays over observations, sums per feature), not one
-    at a time: the same equations."""
+    plane's basis (13, 11, or 12 with ``dtd``)); a feature with a point behind a camera (depth
+    under 5 cm) is dropped. Every observation at once (arrays over observations, sums per
+    feature), not one at a time: the same equations."""
     ids, feature, _, k, xy = _observations(tracks, p_f)
     points = np.array([p_f[i] for i in ids]).reshape(-1, 3)
-    t = pre.t_rel[k]
     alive = np.ones(len(ids), dtype=bool)
     y, rms = y.copy(), np.inf
-    prior = np.diag(np.repeat(1.0 / np.asarray(prior_sigma) ** 2, 3))
+    prior_sigma = np.asarray(prior_sigma, dtype=float)
+    held = prior_sigma <= 0
+    prior = np.diag(np.repeat(np.where(held, 0.0, 1.0 / np.where(held, 1.0, prior_sigma) ** 2),
+                              [3, 3, 1]))
+    basis = np.zeros((13, 12))
+    basis[:3, :3], basis[6:, 5:] = np.eye(3), np.eye(7)
+    basis = basis[:, :11] if held[2] else basis
     for _ in range(iterations):
-        basis = np.zeros((12, 11))
-        basis[:3, :3], basis[6:, 5:] = np.eye(3), np.eye(6)
         basis[3:6, 3:5] = np.linalg.svd(y[None, 3:6])[2][1:].T  # tangent of |g| = gravity
         S = basis[6:].T @ prior @ basis[6:]
         b = -basis[6:].T @ prior @ y[6:]
-        # each frame's rotation and position at the biases, then each observation
-        R_k = np.einsum("kij,kjl->kil", pre.R_k, exp_batch(pre.Theta @ y[6:9]))[k]
-        p_k = (np.outer(pre.t_rel, y[:3]) + 0.5 * np.outer(pre.t_rel**2, y[3:6]) + pre.dp_k
-               + pre.Pg @ y[6:9] + pre.Pa @ y[9:12])[k]
-        u = np.einsum("nji,nj->ni", R_k, points[feature] - p_k)
-        X, Y, Z = ((u - p_bc) @ R_bc).T
+        xy_hat, Z, J_f, J_y = _projection(pre, y, points, feature, k, R_bc, p_bc)
         behind = np.zeros(len(ids), dtype=bool)
         behind[feature[Z < 0.05]] = True
         alive &= ~behind
         used = alive[feature]
-        Z = np.where(used, Z, 1.0)
-        zero, one = np.zeros_like(Z), np.ones_like(Z)
-        D = np.stack([np.stack([one, zero, -X / Z], -1), np.stack([zero, one, -Y / Z], -1)],
-                     -2) / (Z * sigma)[:, None, None] @ R_bc.T
-        R_kT = np.swapaxes(R_k, 1, 2)
-        J_f = D @ R_kT
-        J_y = D @ np.concatenate([-R_kT * t[:, None, None], -R_kT * (0.5 * t**2)[:, None, None],
-                                  skew_batch(u) @ pre.Theta[k] - R_kT @ pre.Pg[k],
-                                  -R_kT @ pre.Pa[k]], axis=2) @ basis
-        r = (xy - np.column_stack([X, Y]) / Z[:, None]) / sigma
+        J_f, J_y = J_f / sigma, J_y @ basis / sigma
+        r = (xy - xy_hat) / sigma
         e = np.linalg.norm(r, axis=1)
         w = np.where(e <= 2.0, 1.0, 2.0 / np.maximum(e, 1e-300)) * used
-        H_ff, H_fy, g_f = (np.zeros((len(ids),) + shape) for shape in ((3, 3), (3, 11), (3,)))
+        H_ff, H_fy, g_f = (np.zeros((len(ids),) + shape)
+                           for shape in ((3, 3), (3, basis.shape[1]), (3,)))
         np.add.at(H_ff, feature, np.einsum("n,nai,naj->nij", w, J_f, J_f))
         np.add.at(H_fy, feature, np.einsum("n,nai,naj->nij", w, J_f, J_y))
         np.add.at(g_f, feature, np.einsum("n,nai,na->ni", w, J_f, r))
@@ -300,8 +339,8 @@ class _Solution(NamedTuple):
     """A refined solution and what `_extended` compares another one with."""
 
     init: DynamicInit
-    y: np.ndarray  # (12,) [v0, g, bg, ba] in b0
-    cov: np.ndarray  # (11, 11) of y on the tangent plane of |g| (`_refine`)
+    y: np.ndarray  # (13,) [v0, g, bg, ba] in b0 and the clock offset's error dtd (s)
+    cov: np.ndarray  # (11, 11) or (12, 12) of y on the tangent plane of |g| (`_refine`)
     tangent: np.ndarray  # (2, 3) that plane's basis of g, the one ``cov`` is in
 
 
@@ -320,6 +359,7 @@ def _solution(refined, t0: float, accel_std: float, gravity_error: float,
     Roll and pitch from ``g``, yaw and position 0."""
     y, p_f, rms, info, basis = refined
     cov = np.linalg.pinv(info, hermitian=True)
+    time_offset_s = config.calibration.time_offset_s + float(y[12])
     gravity = config.imu.gravity
     sigma = {"init_sigma_velocity": np.sqrt(np.max(np.diag(cov)[0:3])),
              "init_sigma_attitude": np.sqrt(np.max(np.diag(cov)[3:5])) / gravity,
@@ -330,19 +370,22 @@ def _solution(refined, t0: float, accel_std: float, gravity_error: float,
     nav = nav_state(t0, np.asarray(rot_to_quat(R_nb0)), R_nb0 @ v0_b0, np.zeros(3), bg_b, ba_b)
     focal = 0.5 * sum(config.camera.intrinsics[:2])
     init = DynamicInit(nav, len(p_f), accel_std, gravity_error, rms * focal,
-                       {k: float(v) for k, v in sigma.items()})
+                       {k: float(v) for k, v in sigma.items()}, time_offset_s)
     return _Solution(init, y, cov, basis[3:6, 3:5].T)
 
 
 def _refined(tracks, p_f, y, t_frames, imu, config: Config):
-    """`_refine` over the window ``t_frames`` with the config's noise and iterations."""
-    R_k, dp_k = preintegrate(imu, t_frames)
-    pre = Preintegrated(t_frames - t_frames[0], R_k, dp_k, *bias_jacobians(imu, t_frames))
+    """`_refine` over the window ``t_frames`` with the config's noise and iterations, the
+    clock offset's error estimated where ``calibration.time_offset`` is set."""
+    pre = Preintegrated(t_frames - t_frames[0], *preintegrate(imu, t_frames),
+                        gyro_at(imu, t_frames),
+                        *bias_jacobians(imu, t_frames))
     noise = config.noise
     focal = 0.5 * sum(config.camera.intrinsics[:2])
     return _refine(tracks, p_f, y, pre, config.camera.R_bc, config.camera.p_bc,
                    config.imu.gravity, noise.pixel_noise / focal,
-                   (noise.init_sigma_gyro_drift, noise.init_sigma_accel_bias),
+                   (noise.init_sigma_gyro_drift, noise.init_sigma_accel_bias,
+                    config.calibration.prior_sigma()[6]),
                    config.dynamic_init.refine_iterations)
 
 
@@ -359,7 +402,7 @@ def _accepted(frames, t_frames, imu: ImuSamples, config: Config) -> _Solution:
         raise NotInitializedError(f"dynamic initialization: the IMU does not cover {span}")
     accel_std = excitation(imu, t_frames[0], t_frames[-1])
     tracks = _tracks(frames)
-    R_k, dp_k = preintegrate(imu, t_frames)
+    R_k, _, dp_k = preintegrate(imu, t_frames)
     t_rel = t_frames - t_frames[0]
     gravity = config.imu.gravity
     if len(tracks) < dcfg.min_features:
@@ -384,7 +427,7 @@ def _accepted(frames, t_frames, imu: ImuSamples, config: Config) -> _Solution:
     a = m[3:] - M[3:, :3] @ M_vv_inv @ m[:3]
     g_b0 = gravity_on_sphere(0.5 * (A + A.T), a, gravity)
     y = np.concatenate([M_vv_inv @ (m[:3] - M[:3, 3:] @ g_b0), g_b0])
-    refined = _refined(tracks, _points_at(points, y), np.concatenate([y, np.zeros(6)]),
+    refined = _refined(tracks, _points_at(points, y), np.concatenate([y, np.zeros(7)]),
                        t_frames, imu, config)
     p_f = refined[1]
     if _behind(tracks, p_f, config):
@@ -420,7 +463,7 @@ def _extended(found: _Solution, frames, t_frames, imu: ImuSamples, config: Confi
     n = int(np.searchsorted(t_frames, imu.t[-1], side="right"))  # the frames the IMU covers
     frames, t_frames = frames[:n], t_frames[:n]
     tracks = _tracks(frames)
-    R_k, dp_k = preintegrate(imu, t_frames, found.y[6:9], found.y[9:12])
+    R_k, _, dp_k = preintegrate(imu, t_frames, found.y[6:9], found.y[9:12])
     t_rel = t_frames - t_frames[0]
     R_bc, p_bc = config.camera.R_bc, config.camera.p_bc
     points = _reduced_system(tracks, t_rel, R_k, dp_k, R_bc, p_bc)[2]

@@ -76,6 +76,8 @@ class Start(NamedTuple):
     nav: NavState
     method: str  # "gt", "static" or "dynamic"
     sigma: dict = {}  # noise.init_sigma_* name -> std the start needs at least (dynamic)
+    time_offset_s: float | None = None  # s, the clock offset the start found (dynamic), else
+    #   None: the configured one
 
     def noise(self, noise):
         """``noise`` with each initial sigma raised to what the start needs."""
@@ -103,7 +105,7 @@ def start_state(init: str, imu: ImuSamples, t_first: float, gt: GroundTruth | No
             raise
         try:
             found = dynamic_start(features, frame_t, t_first, imu, config)
-            return Start(found.nav, "dynamic", found.sigma)
+            return Start(found.nav, "dynamic", found.sigma, found.time_offset_s)
         except NotInitializedError as err:
             raise NotInitializedError(f"--init auto: {still_error}; and {err}") from None
 

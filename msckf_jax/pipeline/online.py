@@ -25,6 +25,7 @@ from msckf_jax.core.state import (
     FrameReport,
     NavState,
     calibration_sigma,
+    float64_array,
 )
 from msckf_jax.datasets.sequence import ImuSamples, Sequence, prefetched
 from msckf_jax.datasets.tracks import TrackSequence
@@ -41,6 +42,7 @@ from msckf_jax.pipeline.compilation import stored
 from msckf_jax.pipeline.planning import (
     frame_chunks,
     frames_by_index,
+    gyro_at,
     imu_around,
     imu_frame_times,
     imu_gaps,
@@ -115,7 +117,7 @@ def run_tracks(tracks: TrackSequence, config: Config, nav0: NavState, noise=None
 
 
 def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState, noise=None,
-               progress=None, warn=None) -> RunResult:
+               progress=None, warn=None, time_offset_s: float | None = None) -> RunResult:
     """The filter from ``nav0`` over the frames at ``frame_t`` (s, on the IMU clock:
     `imu_frame_times`) at or after ``nav0.t``.
 
@@ -133,7 +135,10 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     estimate with the initial covariance and an empty window), and at each IMU gap over
     ``imu.max_gap_s``: one up to ``imu.max_bridge_s`` is propagated across (the covariance
     grows with it), after a longer one the filter restarts from its last estimate (the frames
-    inside the gap are skipped).
+    inside the gap are skipped). ``time_offset_s`` (s): the camera-IMU clock offset to start
+    (and reset) from, where the start found one (a dynamic initialization), else the
+    configured one; ``frame_t`` stays on the configured offset's clock (the filter moves each
+    clone over the difference).
     """
     noise = jax.device_put(config.noise if noise is None else noise)  # once, not per call
     fcfg = config.filter
@@ -141,7 +146,17 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     key = repr((config.camera, config.imu, config.calibration, fcfg))  # what filt closes over
     init, step, on_frame, output = (stored(f, key) for f in (filt.init, filt.propagate,
                                                               filt.on_frame, frame_output))
-    state, plans = init(nav0, noise), planner_for(config)
+    offset0 = None if time_offset_s is None else float64_array(time_offset_s)
+
+    def fresh(nav):
+        """The initial state at ``nav``: initial covariance, empty window, the start's
+        calibration (no host-side JAX operation: each would be a program to load)."""
+        state = init(nav, noise, None, gyro_at(imu, float(nav.t)))
+        if offset0 is None:
+            return state
+        return state._replace(calib=state.calib._replace(time_offset_s=offset0))
+
+    state, plans = fresh(nav0), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
     log = _FrameLog(fcfg, read_back(nav0), progress)
     t_now = float(nav0.t)
@@ -173,7 +188,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
             restart = log.good_nav if diverged.kind.restart_from_previous_frame else nav
             warn(f"filter diverged at frame {k} (t = {t_frame:.3f} s): {diverged.message}; "
                  "reset")
-            reset = init(restart, noise), planner_for(config)
+            reset = fresh(restart), planner_for(config)
             nav, P_core, _, calib_now = read_back(output(reset[0]))
         log.keep(t_frame, nav, P_core, points, calib_now, report)
         return reset
@@ -206,7 +221,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                      f"imu.max_bridge_s = {config.imu.max_bridge_s} s: the filter restarts "
                      "after it")
                 nav = jax.device_get(propagate(state, t_now, t_gap).nav)
-                state = init(nav._replace(t=t_end), noise, state.calib)
+                state = init(nav._replace(t=t_end), noise, state.calib, gyro_at(imu, t_end))
                 plans, log.gated_streak = planner_for(config), 0
                 t_now, log.restarts = t_end, log.restarts + 1
             if t_frame < t_now:

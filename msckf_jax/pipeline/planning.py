@@ -255,6 +255,11 @@ def imu_gaps(imu: ImuSamples, max_gap_s: float) -> list[tuple[float, float]]:
     return [(float(imu.t[i]), float(imu.t[i + 1])) for i in k]
 
 
+def gyro_at(imu: ImuSamples, t) -> np.ndarray:
+    """The measured body rate (rad/s, linearly interpolated) at times ``t`` (s): (..., 3)."""
+    return np.stack([np.interp(t, imu.t, imu.gyro_b[:, j]) for j in range(3)], -1)
+
+
 def imu_around(imu: ImuSamples, t0: float, t1: float) -> ImuSamples:
     """The samples covering ``[t0, t1]`` (s): those inside and one either side."""
     span = slice(max(int(np.searchsorted(imu.t, t0)) - 1, 0), int(np.searchsorted(imu.t, t1)) + 1)

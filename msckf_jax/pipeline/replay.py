@@ -36,6 +36,7 @@ from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.pipeline.planning import (
     frame_chunks,
     frames_by_index,
+    gyro_at,
     imu_frame_times,
     imu_window,
     planner_for,
@@ -48,6 +49,7 @@ class PaddedSequence(NamedTuple):
     t: jnp.ndarray  # (T,) s, frame times
     imu: ImuChunk  # (T, C) IMU intervals from the previous frame (or the start) to each
     plan: FramePlan  # (T, ...) each frame's plan, update rows padded to K
+    omega0_b: jnp.ndarray  # (3,) rad/s, the gyro's rate at the start
 
 
 class ReplayResult(NamedTuple):
@@ -123,7 +125,8 @@ def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequ
     busiest = max(int(np.count_nonzero(p.update_valid)) for p in plans)  # rows valid first
     width = UPDATE_CHUNK * max(1, -(-busiest // UPDATE_CHUNK))
     plans = [_map_update_fields(p, lambda x: x[:width]) for p in plans]
-    return PaddedSequence(jnp.asarray(frame_t[first:]), stack(chunks), stack(plans))
+    return PaddedSequence(jnp.asarray(frame_t[first:]), stack(chunks), stack(plans),
+                          jnp.asarray(gyro_at(imu, float(nav0.t))))
 
 
 def pad_sequence(padded: PaddedSequence, imu_capacity: int, update_capacity: int):
@@ -182,7 +185,8 @@ def _replay_program(filt: Filter):
                                        state.P[:IMU_DIM, :IMU_DIM], report, state.calib,
                                        calibration_sigma(state.P))
 
-        _, out = jax.lax.scan(body, filt.init(nav0, noise), (padded.imu, padded.plan))
+        state0 = filt.init(nav0, noise, None, padded.omega0_b)
+        _, out = jax.lax.scan(body, state0, (padded.imu, padded.plan))
         return out
 
     return jit(run)

@@ -83,7 +83,7 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
 
         try:
             result = run_frames(frame_t, imu, observe, config, nav0, start.noise(config.noise),
-                                progress=progress)
+                                progress=progress, time_offset_s=start.time_offset_s)
         finally:
             writer.close()
     r = result.reports

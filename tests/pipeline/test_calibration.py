@@ -160,3 +160,40 @@ def test_calibrated_ate_over_seeds(config, flights):
           f"{ates[:, 1].mean():.4f} m, estimating nothing {ates[:, 2].mean():.4f} m")
     assert ates[:, 0].mean() <= 1.25 * ates[:, 1].mean()
     assert ates[:, 0].mean() <= 1.25 * ates[:, 2].mean()
+
+
+def _late_stamps(tracks, late_s: float):
+    """``tracks`` with every image stamped ``late_s`` late, less its last two frames (which
+    the IMU would no longer cover)."""
+    n = len(tracks.frame_t) - 2
+    keep = tracks.obs_frame < n
+    return tracks._replace(frame_t=tracks.frame_t[:n] + late_s, obs_frame=tracks.obs_frame[keep],
+                           obs_id=tracks.obs_id[keep], obs_xy=tracks.obs_xy[keep])
+
+
+def test_a_start_in_fast_rotation_moves_its_first_clone_over_the_offset(config):
+    """Built to break the first clone: a figure-eight started 0.85 s in (the body turning
+    fast) whose images are stamped 15 ms late, the offset estimated from its prior 0. The
+    start's clone is moved over the offset with the gyro's rate at the start (before, with
+    the rate 0 the filter started from, its attitude ignored the offset and pulled the
+    estimate toward 0: -0.9 to -2.6 ms after 10 frames, ATE 0.074-0.111 m, 2.8-4.8x the
+    run configured with the right offset). Over seeds 0-2 the ATE is within 1.25x that of the
+    right configuration (measured 0.93-1.07x) and the offset ends within 1 ms."""
+    traj = trajectory.figure_eight(12.0, R_bc=config.camera.R_bc)
+    right = with_calibration(config, time_offset_s=-0.015)
+    for seed in range(3):
+        sim = sequence.simulate(traj, config, seed=seed, prior_biases=True)
+        tracks = _late_stamps(sequence.track_sequence(sim), 0.015)
+        ate = {}
+        for name, cfg in (("prior 0", config), ("right", right)):
+            t0 = float(tracks.frame_t[17]) + cfg.calibration.time_offset_s  # IMU clock
+            nav0 = nav_state_at(sequence.truth_at(traj, sim.imu, np.array([t0])), t0)
+            padded = prepare(tracks, cfg, nav0)
+            out = replay(cfg.noise, padded, nav0, cfg)
+            t = np.asarray(padded.t)
+            ate[name] = ate_rmse(poses(t, np.asarray(out.p_n), np.asarray(out.q_nb)),
+                                 sequence.truth_at(traj, sim.imu, t))
+            assert abs(float(out.calib.time_offset_s[-1]) + 0.015) < 1e-3
+        print(f"\n[seed {seed}, images 15 ms late, start at 0.85 s] ATE {ate['prior 0']:.4f} m "
+              f"from the prior 0, {ate['right']:.4f} m configured right")
+        assert ate["prior 0"] < 1.25 * ate["right"]

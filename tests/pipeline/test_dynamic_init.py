@@ -7,11 +7,14 @@ import numpy as np
 import pytest
 
 from msckf_jax import cli
+from msckf_jax.config import with_calibration
 from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.errors import NotInitializedError
+from msckf_jax.pipeline import dynamic_init
 from msckf_jax.pipeline.dynamic_init import dynamic_initialize, gravity_on_sphere
 from msckf_jax.pipeline.initialization import nav_state_at, start_state
-from msckf_jax.pipeline.planning import frames_by_index
+from msckf_jax.pipeline.planning import frames_by_index, gyro_at
+from msckf_jax.pipeline.runs import execute
 from msckf_jax.sim import sequence, trajectory
 from msckf_jax.sim.writers import write_groundtruth_csv, write_tracks_csv
 
@@ -157,3 +160,100 @@ def test_still_start_through_auto_is_the_static_start(config):
     assert auto.method == static.method == "static" and auto.sigma == {}
     for a, b in zip(auto.nav, static.nav):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def _projection_case(config, bg_scale):
+    """`dynamic_init._projection`'s inputs on a simulated window: 40 observations of 5 points
+    about 3 m in front of the first camera, at ``y`` with a 12 ms clock offset error."""
+    traj = trajectory.figure_eight(5.0, R_bc=config.camera.R_bc)
+    tracks = sequence.track_sequence(sequence.simulate(traj, config, seed=0, prior_biases=True))
+    t, imu = tracks.frame_t[:30], tracks.imu()
+    pre = dynamic_init.Preintegrated(t - t[0], *dynamic_init.preintegrate(imu, t),
+                                     gyro_at(imu, t), *dynamic_init.bias_jacobians(imu, t))
+    rng = np.random.default_rng(1)
+    R_bc, p_bc = config.camera.R_bc, config.camera.p_bc
+    points = (np.array([0, 0, 3.0]) + 0.5 * rng.normal(size=(5, 3))) @ R_bc.T + p_bc
+    y = np.concatenate([[1.0, -0.5, 0.3], [0.3, 0.2, -9.8], rng.normal(size=3) * bg_scale,
+                        rng.normal(size=3) * 0.05, [0.012]])
+    return pre, y, points, rng.integers(0, 5, 40), rng.integers(0, 30, 40), R_bc, p_bc
+
+
+@pytest.mark.parametrize("bg_scale", [0.0, 1e-3])
+def test_projection_jacobians_match_finite_differences(config, bg_scale):
+    """The refinement's Jacobians of each observation's coordinates by the points and by
+    ``[v0, g, bg, ba, dtd]`` against central differences of `dynamic_init._projection`
+    (float64): within 1e-7 relative per column, with a 12 ms clock offset error (measured
+    worst 4e-9), and also at zero offset error. Off zero gyro drift the drift's columns are
+    first order (the preintegration's bias sensitivities are taken at zero drift): measured
+    1.6e-3 at 1e-3 rad/s, allowed 1e-2."""
+    pre, y, points, feature, k, R_bc, p_bc = _projection_case(config, bg_scale)
+    for td in (0.012, 0.0):
+        y[12] = td
+
+        def xy(y_, points_):
+            return dynamic_init._projection(pre, y_, points_, feature, k, R_bc, p_bc)[0]
+
+        _, Z, J_f, J_y = dynamic_init._projection(pre, y, points, feature, k, R_bc, p_bc)
+        assert Z.min() > 1.0
+        eps = 1e-6
+        num_y = np.stack([(xy(y + eps * e, points) - xy(y - eps * e, points)) / (2 * eps)
+                          for e in np.eye(13)], axis=-1)
+        num_f = np.stack([(xy(y, points + eps * e) - xy(y, points - eps * e)) / (2 * eps)
+                          for e in np.eye(3)], axis=-1)
+        err_y = np.abs(num_y - J_y).max(axis=(0, 1)) / np.abs(J_y).max(axis=(0, 1))
+        tol = np.where((np.arange(13) >= 6) & (np.arange(13) < 9) & (bg_scale > 0), 1e-2, 1e-7)
+        assert np.all(err_y < tol), err_y
+        assert np.abs(num_f - J_f).max() < 1e-7 * np.abs(J_f).max()
+
+
+def test_clock_offset_is_found_in_flight(config):
+    """Built to break a start that trusts the configured clock: images stamped 10 ms early or
+    15 ms late on a figure-eight already in flight. With ``calibration.time_offset`` (the
+    default) the start finds the offset within 1 ms (measured on seeds 0-1: 0.21-0.61 ms off)
+    and keeps its tilt and velocity; held at the configured 0, the tilt error is 1.15-1.70
+    deg against 0.03-0.17 deg (measured), the velocity error 0.10-0.22 m/s against
+    0.003-0.081 (1.6-34x). On time, the offset found stays within 1 ms of 0 (measured:
+    0.32-0.46 ms)."""
+    held = with_calibration(config, time_offset=False)
+    traj = trajectory.figure_eight(6.0, R_bc=config.camera.R_bc)
+    for seed in (0, 1):
+        sim = sequence.simulate(traj, config, seed=seed, prior_biases=True)
+        frames, t, imu = _window(sim, config, config.dynamic_init.refine_window_s + 0.1)
+        for clock in (0.0, 0.010, -0.015):  # s, t_imu = t_cam + clock
+            t_cam = t[2:] - clock  # from the third frame: the IMU covers the window
+            found = dynamic_initialize(frames[2:], t_cam, imu, config)
+            t0 = float(t_cam[0])  # the start's time, on the IMU clock of the offset 0
+            truth = nav_state_at(sequence.truth_at(traj, sim.imu, np.array([t0])), t0)
+            tilt, v_err = _start_errors(found.nav, truth)
+            assert abs(found.time_offset_s - clock) < 1e-3
+            if clock:
+                fixed = dynamic_initialize(frames[2:], t_cam, imu, held)
+                assert fixed.time_offset_s == 0.0
+                tilt_held, v_err_held = _start_errors(fixed.nav, truth)
+                assert tilt < 0.3 and tilt_held > 3 * tilt and v_err_held > 1.4 * v_err
+
+
+def test_in_flight_start_with_a_clock_offset_hands_it_to_the_filter(config, tmp_path):
+    """The offset the dynamic start finds is the filter's first estimate: a flight whose
+    images are stamped 15 ms late, run as the command line runs it (`execute`, ``--init
+    auto``), has its first frame's offset within 2 ms of the truth (the configured prior is 0,
+    std 10 ms; measured 1.47 ms off, and 1.46 ms on time, where the start's own std is about
+    0.65 ms) and ends within 1 ms (measured 0.23 ms), its ATE within 1.25x that of the same
+    recording on time (measured: 0.0215 against 0.0219 m; 0.1081 m when the start held the
+    offset at 0 and the first clone ignored it)."""
+    traj = trajectory.figure_eight(12.0, R_bc=config.camera.R_bc)
+    sim = sequence.simulate(traj, config, seed=0, prior_biases=True)
+    tracks = sequence.track_sequence(sim)
+    frames = frames_by_index(tracks)
+    ate = {}
+    for clock in (0.0, -0.015):
+        run = execute(config, "flight", tracks.imu(), tracks.frame_t[2:] - clock,
+                      lambda k, nav: frames[k + 2], sim.truth, "truth", "auto",
+                      tmp_path / str(clock), show_progress=False)
+        offset = np.asarray(run.result.calib.time_offset_s)
+        assert run.metrics["init_method"] == "dynamic"
+        assert abs(offset[0] - clock) < 2e-3 and abs(offset[-1] - clock) < 1e-3
+        ate[clock] = run.metrics["ate_rmse_m"]
+    print(f"\n[in-flight start, images 15 ms late] ATE {ate[-0.015]:.4f} m, on time "
+          f"{ate[0.0]:.4f} m")
+    assert ate[-0.015] < 1.25 * ate[0.0]
