@@ -86,6 +86,9 @@ class ImuConfig:
     gravity: float  # m/s^2, magnitude of g_n = [0, 0, -gravity]
     max_gap_s: float  # s, a longer gap between two IMU samples is bridged with a warning
     max_bridge_s: float  # s, a longer gap is not bridged: the filter restarts after it
+    gap_gyro_density: float = 0.3  # rad/s/sqrt(Hz), noise of the rate interpolated across a
+    #   bridged gap (the unknown motion inside it), in place of the gyro's noise
+    gap_accel_density: float = 1.5  # m/s^2/sqrt(Hz), the same for the specific force
 
 
 @dataclasses.dataclass(frozen=True)

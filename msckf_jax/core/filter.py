@@ -47,11 +47,13 @@ def make_filter(config: Config) -> Filter:
 
     Cached: configurations that differ only in their noise share one set of compiled functions.
     """
-    return _make_filter(config.camera, config.imu.gravity, config.calibration, config.filter)
+    return _make_filter(config.camera, config.imu, config.calibration, config.filter)
 
 
 @functools.lru_cache(maxsize=8)
-def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
+def _make_filter(camera, imu, ccfg, fcfg) -> Filter:
+    gravity = imu.gravity
+    gap_psd = ins.gap_noise_psd(imu.gap_gyro_density, imu.gap_accel_density)
     fu, fv = camera.intrinsics[:2]
     focal = 0.5 * (fu + fv)
     L = fcfg.max_slam_features
@@ -66,7 +68,7 @@ def _make_filter(camera, gravity: float, ccfg, fcfg) -> Filter:
                              calib_sigma, omega_b)
 
     def propagate(state, chunk, noise):
-        return ins.propagate(state, chunk, noise, gravity, fcfg.fej)
+        return ins.propagate(state, chunk, noise, gravity, fcfg.fej, gap_psd)
 
     def before(state: FilterState, plan: FramePlan, noise):
         if fcfg.fej and np.isfinite(hold_sigma).any():

@@ -12,6 +12,7 @@ O(15^2 6N) per chunk.
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from msckf_jax.core.geometry import (
     quat_from_rotvec,
@@ -73,6 +74,14 @@ def error_model(R_nb, f_n, noise):
     return F, G
 
 
+def gap_noise_psd(gyro_density: float, accel_density: float) -> np.ndarray:
+    """The densities (12,) of `white_noise_psd`'s ``w`` inside an IMU gap: the interpolated
+    rate and specific force with ``gyro_density`` (rad/s/sqrt(Hz)) and ``accel_density``
+    (m/s^2/sqrt(Hz)); the biases' random walks as measured (0 here: the larger is kept)."""
+    return np.concatenate([np.full(3, gyro_density**2), np.full(3, accel_density**2),
+                           np.zeros(6)])  # numpy: a constant the programs close over
+
+
 def white_noise_psd(noise) -> jnp.ndarray:
     """Diagonal power spectral densities of ``w`` (12-D) for G of eq (12)."""
     return jnp.concatenate([
@@ -123,11 +132,16 @@ def transition_matrix_fej(nav_fej: NavState, nav_next: NavState, dt, gyro_b, acc
     return Phi.at[VEL, ATT].set(skew(dv_n)).at[POS, ATT].set(skew(dp_n))
 
 
-def discrete_noise(Phi, nav: NavState, dt, accel_b, noise) -> jnp.ndarray:
-    """Trapezoidal ``Q_d`` (15x15, PSD) over a step of ``dt`` s."""
+def discrete_noise(Phi, nav: NavState, dt, accel_b, noise, unmeasured=0.0,
+                   gap_psd=None) -> jnp.ndarray:
+    """Trapezoidal ``Q_d`` (15x15, PSD) over a step of ``dt`` s; where ``unmeasured`` (1.0:
+    inside an IMU gap) the measurement noise's densities are ``gap_psd`` (12,) instead."""
     R_nb = quat_to_rot(nav.q_nb)
     _, G = error_model(R_nb, R_nb @ (accel_b - nav.ba_b), noise)
-    GQG = (G * white_noise_psd(noise)) @ G.T
+    psd = white_noise_psd(noise)
+    if gap_psd is not None:
+        psd = psd + unmeasured * jnp.maximum(gap_psd - psd, 0.0)
+    GQG = (G * psd) @ G.T
     return 0.5 * dt * (Phi @ GQG @ Phi.T + GQG)
 
 
@@ -136,8 +150,9 @@ def _symmetrize(P):
 
 
 def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float,
-              fej: bool = False) -> FilterState:
-    """Propagate the nominal state and covariance through the intervals of ``chunk``.
+              fej: bool = False, gap_psd=None) -> FilterState:
+    """Propagate the nominal state and covariance through the intervals of ``chunk``;
+    ``gap_psd`` (12,): the noise densities of its ``unmeasured`` intervals (`gap_noise_psd`).
 
     ``fej``: the transition of each step at the first estimate of its start
     (`transition_matrix_fej`); only the chunk's first step can differ, as updates come between
@@ -147,7 +162,7 @@ def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float,
     ``Q_d`` then at once (vmapped over the steps); the scan over the covariance is left with
     ``P = Phi P Phi^T + Q_d``: a step of the scan costs a few operations, not a hundred."""
     def mechanized(nav, sample):
-        nav_next = mechanize(nav, *sample, noise, gravity)
+        nav_next = mechanize(nav, sample.dt, sample.gyro_b, sample.accel_b, noise, gravity)
         return nav_next, nav_next
 
     nav, navs = jax.lax.scan(mechanized, state.nav, chunk)
@@ -168,7 +183,8 @@ def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float,
         lin, nav_fej = start, nav
         Phi = jax.vmap(transition_matrix, (0, 0, 0, 0, None))(start, chunk.dt, chunk.gyro_b,
                                                               chunk.accel_b, noise)
-    Q = jax.vmap(discrete_noise, (0, 0, 0, 0, None))(Phi, lin, chunk.dt, chunk.accel_b, noise)
+    Q = jax.vmap(discrete_noise, (0, 0, 0, 0, None, 0, None))(
+        Phi, lin, chunk.dt, chunk.accel_b, noise, chunk.unmeasured, gap_psd)
 
     def covariance(carry, step):
         P_ii, Phi_acc = carry

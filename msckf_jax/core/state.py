@@ -115,6 +115,8 @@ class ImuChunk(NamedTuple):
     dt: jnp.ndarray  # (K,) s, length of each interval
     gyro_b: jnp.ndarray  # (K, 3) rad/s, mean measured rate over the interval
     accel_b: jnp.ndarray  # (K, 3) m/s^2, mean measured specific force over the interval
+    unmeasured: jnp.ndarray  # (K,) 1.0 where the interval lies inside an IMU gap (its
+    #   measurements interpolated across the gap), else 0.0
 
 
 class FramePlan(NamedTuple):

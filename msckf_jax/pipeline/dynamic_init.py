@@ -74,7 +74,7 @@ def preintegrate(imu: ImuSamples, t_frames, bg_b=(0.0, 0.0, 0.0), ba_b=(0.0, 0.0
     for t0, t1 in zip(t_frames[:-1], t_frames[1:]):
         around = imu_around(imu, t0, t1)
         (chunk,) = imu_chunks(*around, t0, t1, capacity=len(around.t) + 2)
-        dts, w, f = (np.asarray(x) for x in chunk)
+        dts, w, f = (np.asarray(x) for x in chunk[:3])
         moved = dts > 0
         dts, w, f = dts[moved], w[moved] - np.asarray(bg_b), f[moved] - np.asarray(ba_b)
         halves, steps = exp_batch(0.5 * w * dts[:, None]), exp_batch(w * dts[:, None])

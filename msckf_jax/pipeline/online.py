@@ -166,7 +166,8 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     def propagate(state, t0, t1):
         if t1 <= t0:  # the first frame, at the start: no program for a chunk of no step
             return state
-        for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame, trim=True):
+        for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame, trim=True,
+                                  max_gap_s=config.imu.max_gap_s):
             state = step(state, chunk, noise)
         return state
 

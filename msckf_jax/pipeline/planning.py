@@ -215,11 +215,12 @@ def frames_by_index(tracks: TrackSequence):
 
 
 def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int,
-               trim: bool = False) -> list[ImuChunk]:
+               trim: bool = False, max_gap_s: float = np.inf) -> list[ImuChunk]:
     """Host side: the intervals from ``t0`` to ``t1`` (s) cut at the IMU sample times.
 
     Each interval carries the mean of the linearly interpolated measurements at its ends
-    (trapezoid). Samples may have any spacing; ``t_imu`` must be increasing and cover
+    (trapezoid), and is marked ``unmeasured`` where its two samples are over ``max_gap_s``
+    apart. Samples may have any spacing; ``t_imu`` must be increasing and cover
     ``[t0, t1]``. Returns chunks of at most ``capacity`` intervals, padded with ``dt = 0`` to
     ``capacity``; ``trim``: to the next power of two (at least 8, at most ``capacity``), so a
     frame propagates about the steps it has, with a few chunk widths.
@@ -237,15 +238,18 @@ def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int,
     mean = 0.5 * (at_knots[1:] + at_knots[:-1])
     keep = dt > 0
     dt, mean = dt[keep], mean[keep]
+    after = np.clip(np.searchsorted(t_imu, 0.5 * (knots[1:] + knots[:-1])[keep]), 1,
+                    max(len(t_imu) - 1, 1))  # each interval's samples: after - 1, after
+    gap = (t_imu[after] - t_imu[after - 1] > max_gap_s).astype(float)
     chunks = []
     for start in range(0, max(len(dt), 1), capacity):
         part = slice(start, start + capacity)
         n = len(dt[part])
         width = min(capacity, max(8, 1 << max(n - 1, 0).bit_length())) if trim else capacity
-        d = np.zeros(width)
+        d, g = np.zeros(width), np.zeros(width)
         m = np.zeros((width, 6))
-        d[:n], m[:n] = dt[part], mean[part]
-        chunks.append(ImuChunk(d, m[:, :3], m[:, 3:]))  # host arrays: moved at the call
+        d[:n], m[:n], g[:n] = dt[part], mean[part], gap[part]
+        chunks.append(ImuChunk(d, m[:, :3], m[:, 3:], g))  # host arrays: moved at the call
     return chunks
 
 
@@ -266,7 +270,7 @@ def imu_around(imu: ImuSamples, t0: float, t1: float) -> ImuSamples:
     return ImuSamples(imu.t[span], imu.gyro_b[span], imu.accel_b[span])
 
 
-def frame_chunks(imu: ImuSamples, t0: float, t1: float, capacity: int,
-                 trim: bool = False) -> list[ImuChunk]:
+def frame_chunks(imu: ImuSamples, t0: float, t1: float, capacity: int, trim: bool = False,
+                 max_gap_s: float = np.inf) -> list[ImuChunk]:
     """`imu_chunks` of the samples around ``[t0, t1]`` (s): the IMU from one frame to the next."""
-    return imu_chunks(*imu_around(imu, t0, t1), t0, t1, capacity, trim)
+    return imu_chunks(*imu_around(imu, t0, t1), t0, t1, capacity, trim, max_gap_s)

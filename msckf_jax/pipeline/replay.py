@@ -79,10 +79,12 @@ def slice_tracks(tracks: TrackSequence, t0: float, t1: float) -> TrackSequence:
                          tracks.obs_id[obs], tracks.obs_xy[obs], dict(tracks.meta))
 
 
-def frame_chunk(imu: ImuSamples, t0: float, t1: float, capacity: int) -> ImuChunk:
-    """The IMU intervals from ``t0`` to ``t1`` (s) as one chunk of ``capacity`` intervals;
-    ValueError when they need more (raise ``filter.max_imu_per_frame`` in the config)."""
-    chunks = frame_chunks(imu, t0, t1, capacity)
+def frame_chunk(imu: ImuSamples, t0: float, t1: float, capacity: int,
+                max_gap_s: float = np.inf) -> ImuChunk:
+    """The IMU intervals from ``t0`` to ``t1`` (s) as one chunk of ``capacity`` intervals
+    (`frame_chunks`); ValueError when they need more (raise ``filter.max_imu_per_frame`` in
+    the config)."""
+    chunks = frame_chunks(imu, t0, t1, capacity, max_gap_s=max_gap_s)
     if len(chunks) > 1:
         raise ValueError(
             f"the IMU intervals from {t0:.6f} s to {t1:.6f} s do not fit in one chunk of "
@@ -116,7 +118,8 @@ def prepare(tracks: TrackSequence, config: Config, nav0: NavState) -> PaddedSequ
     chunks, plans = [], []
     for k in range(first, len(frame_t)):
         t_frame = float(frame_t[k])
-        chunks.append(frame_chunk(imu, t_prev, t_frame, fcfg.max_imu_per_frame))
+        chunks.append(frame_chunk(imu, t_prev, t_frame, fcfg.max_imu_per_frame,
+                                  config.imu.max_gap_s))
         window = imu_window(imu, t_frame, fcfg.zupt_window_s)
         plans.append(planner.plan(*frames[k], window)[0])
         t_prev = t_frame

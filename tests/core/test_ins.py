@@ -119,7 +119,7 @@ def test_covariance_stays_spd_over_1e5_steps(config):
     t = np.arange(n) * 0.005
     gyro = 10.0 * np.sin(np.outer(t, [1.3, 0.7, 2.1]) + rng.uniform(0, 6, 3))
     accel = 50.0 * np.cos(np.outer(t, [0.9, 1.7, 0.4]) + rng.uniform(0, 6, 3))
-    chunk = ImuChunk(jnp.full(n, 0.005), jnp.asarray(gyro), jnp.asarray(accel))
+    chunk = ImuChunk(jnp.full(n, 0.005), jnp.asarray(gyro), jnp.asarray(accel), jnp.zeros(n))
     state = initial_state(_random_nav(rng), config.noise, config.filter.max_clones,
                           config.filter.max_features)
     out = make_filter(config).propagate(state, chunk, config.noise)
@@ -132,7 +132,7 @@ def test_covariance_stays_spd_over_1e5_steps(config):
 def test_padding_intervals_are_identity(config):
     state = initial_state(_random_nav(RNG), config.noise, config.filter.max_clones,
                           config.filter.max_features)
-    chunk = ImuChunk(jnp.zeros(8), jnp.ones((8, 3)), jnp.ones((8, 3)))
+    chunk = ImuChunk(jnp.zeros(8), jnp.ones((8, 3)), jnp.ones((8, 3)), jnp.zeros(8))
     out = make_filter(config).propagate(state, chunk, config.noise)
     for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(state)):
         assert np.array_equal(a, b)
@@ -147,7 +147,7 @@ def test_no_recompilation_between_calls(config):
     for seed in range(3):
         r = np.random.default_rng(seed)
         chunk = ImuChunk(jnp.asarray(r.uniform(0, 0.01, K)), jnp.asarray(r.normal(size=(K, 3))),
-                             jnp.asarray(r.normal(size=(K, 3))))
+                         jnp.asarray(r.normal(size=(K, 3))), jnp.zeros(K))
         noise = config.noise._replace(gyro_noise_density=float(r.uniform(1e-4, 1e-3)))
         state = propagate(state, chunk, noise, gravity=GRAVITY)
     assert compiled_variants(propagate) == 1
@@ -160,7 +160,7 @@ def test_propagated_covariance_gradients_match_finite_differences(config):
                           config.filter.max_clones, config.filter.max_features)
     r = np.random.default_rng(6)
     chunk = ImuChunk(jnp.full(10, 0.005), jnp.asarray(r.normal(size=(10, 3))),
-                     jnp.asarray(r.normal(size=(10, 3)) + [0.0, 0.0, GRAVITY]))
+                     jnp.asarray(r.normal(size=(10, 3)) + [0.0, 0.0, GRAVITY]), jnp.zeros(10))
     names = ("gyro_noise_density", "accel_noise_density", "gyro_drift_noise",
              "accel_bias_noise", "tau_gyro", "tau_accel")
 

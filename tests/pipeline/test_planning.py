@@ -20,6 +20,12 @@ def test_imu_chunks_any_spacing():
     g = np.concatenate([np.asarray(c.gyro_b) for c in chunks])[dt > 0]
     mids = np.array([0.003, 0.0075, 0.012, 0.0165])
     assert np.allclose(g, np.outer(mids, [1.0, 2.0, 3.0]))
+    # an interval between samples over max_gap_s apart is marked unmeasured; padding is not
+    for max_gap_s, marked in ((np.inf, [0, 0, 0, 0]), (0.01, [0, 0, 0, 1]), (0.005, [0, 1, 0, 1])):
+        chunks = imu_chunks(t, gyro, gyro, 0.002, 0.02, capacity=3, max_gap_s=max_gap_s)
+        flags = np.concatenate([np.asarray(c.unmeasured) for c in chunks])
+        np.testing.assert_array_equal(flags[dt > 0], marked)
+        assert not flags[dt == 0].any()
     with pytest.raises(ValueError, match="do not cover"):
         imu_chunks(t, gyro, gyro, 0.0, 0.05, capacity=3)
 

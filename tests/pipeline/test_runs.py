@@ -1,6 +1,7 @@
 """Run bookkeeping: progress reporting that does not flood a log, the peak memory, the
-frontend observed ahead on its own thread."""
+frontend observed ahead on its own thread; IMU dropouts in flight."""
 
+import dataclasses
 import io
 import time
 from pathlib import Path
@@ -8,10 +9,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from msckf_jax.core.filter import make_filter
+from msckf_jax.core.geometry import quat_to_rot, so3_log
+from msckf_jax.core.state import ATT, POS, VEL, initial_state
+from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.errors import InputError
+from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.online import ObserveAhead
+from msckf_jax.pipeline.planning import frame_chunks, frames_by_index
 from msckf_jax.pipeline.progress import LogProgress, progress_bar
-from msckf_jax.pipeline.runs import peak_memory_mb
+from msckf_jax.pipeline.runs import execute, peak_memory_mb
+from msckf_jax.sim import sequence, trajectory
 
 
 def test_progress_on_a_log_is_one_line_every_few_seconds():
@@ -82,3 +90,82 @@ def test_frames_observed_ahead_come_back_in_order_one_call_at_a_time():
             frontend(9, "nav4")
     assert calls == [(0, "nav0"), (1, "nav0"), (2, "nav1"), (3, "nav2"), (9, "nav3")]
     assert frontend.waiting_s > 0
+
+
+def test_imu_dropouts_in_flight_are_bridged_with_the_motion_unknown(config, tmp_path, capsys):
+    """Built to break the bridge: a figure-eight in flight (2 m/s, turning) loses its IMU for
+    0.2 s at 4 s and 0.5 s at 8 s; the images go on. Inside a bridged gap the interpolated
+    rate and specific force get `imu.gap_gyro_density` / `gap_accel_density`, so the frames
+    there update a state whose uncertainty covers the unknown motion. Measured (seed 0, 100
+    tracks per frame): ATE 0.0155 m without the dropouts, 0.0304 m with them (the position
+    the vision alone keeps across 0.5 s); with the gap densities at 0 (the IMU's own noise
+    across the gap, as before) 0.0480 m."""
+    traj = trajectory.figure_eight(12.0, R_bc=config.camera.R_bc)
+    sim = sequence.simulate(traj, config, seed=0, prior_biases=True, max_features=100)
+    tracks = sequence.track_sequence(sim)
+    frames = frames_by_index(tracks)
+    t = tracks.imu_t - tracks.imu_t[0]
+    lost = ((t >= 4.0) & (t < 4.2)) | ((t >= 8.0) & (t < 8.5))
+    dropped = tracks._replace(imu_t=tracks.imu_t[~lost], gyro_b=tracks.gyro_b[~lost],
+                              accel_b=tracks.accel_b[~lost])
+    no_gap_noise = dataclasses.replace(config, imu=dataclasses.replace(
+        config.imu, gap_gyro_density=0.0, gap_accel_density=0.0))
+    ate = {}
+    for name, cfg, seq in (("whole", config, tracks), ("dropouts", config, dropped),
+                           ("no gap noise", no_gap_noise, dropped)):
+        run = execute(cfg, "flight", seq.imu(), seq.frame_t, lambda k, nav: frames[k],
+                      sim.truth, "truth", "gt", tmp_path / name.replace(" ", "_"),
+                      show_progress=False)
+        ate[name] = run.metrics["ate_rmse_m"]
+    assert "IMU gap of 0.505 s" in capsys.readouterr().err
+    print(f"\n[IMU dropouts of 0.2 and 0.5 s] ATE {ate['dropouts']:.4f} m, without them "
+          f"{ate['whole']:.4f} m, without the gap noise {ate['no gap noise']:.4f} m")
+    assert ate["dropouts"] < 2.5 * ate["whole"]
+    assert ate["no gap noise"] > 1.3 * ate["dropouts"]
+
+
+def _gap_nees(config, sim, traj, t_gap: float, length_s: float) -> float:
+    """NEES (attitude, velocity, position: 9 dof) of the filter propagated from the true state
+    0.1 s before an IMU gap of ``length_s`` at ``t_gap`` to 0.1 s after it, no update."""
+    imu = sim.imu
+    keep = (imu.t < t_gap) | (imu.t >= t_gap + length_s)
+    samples = ImuSamples(imu.t[keep], imu.gyro_b[keep], imu.accel_b[keep])
+    t0, t1 = t_gap - 0.1, t_gap + length_s + 0.1
+    truth = sequence.truth_at(traj, imu, np.array([t0, t1]))
+    nav0 = nav_state_at(truth, t0)
+    state = initial_state(nav0, config.noise._replace(
+        init_sigma_attitude=1e-4, init_sigma_velocity=1e-3, init_sigma_position=1e-3),
+        config.filter.max_clones, config.filter.max_features)
+    propagate = make_filter(config).propagate
+    for chunk in frame_chunks(samples, t0, t1, 64, max_gap_s=config.imu.max_gap_s):
+        state = propagate(state, chunk, config.noise)
+    end = nav_state_at(truth, t1)
+    R_err = np.asarray(quat_to_rot(end.q_nb)) @ np.asarray(quat_to_rot(state.nav.q_nb)).T
+    err = np.concatenate([np.asarray(so3_log(R_err)), np.asarray(end.v_n - state.nav.v_n),
+                          np.asarray(end.p_n - state.nav.p_n)])
+    rows = np.r_[np.arange(15)[ATT], np.arange(15)[VEL], np.arange(15)[POS]]
+    P = np.asarray(state.P)[np.ix_(rows, rows)]
+    return float(err @ np.linalg.solve(P, err))
+
+
+def test_propagation_across_an_imu_gap_covers_the_unknown_motion(config):
+    """Across a gap the filter integrates measurements interpolated from its two ends; in
+    flight their error is the motion's, not the IMU's noise. Propagated from the truth across
+    0.2 s and 0.5 s gaps at six places of a turning figure-eight (no update), the error's NEES
+    (9 dof) stays under the 99.9 % chi-square bound (27.9) with the gap densities
+    (`imu.gap_gyro_density`, `gap_accel_density`; measured at most 0.02: conservative on this
+    smooth motion), while with the IMU's own noise the 0.5 s gaps are far outside (measured
+    163-233; 1-2 for 0.2 s): the overconfidence that made a rendered 40 s flight (V1_02's
+    ground truth) with a 0.5 s dropout end 17.1 m off (0.0135 m now, 0.014 m without the
+    dropout)."""
+    traj = trajectory.figure_eight(12.0, R_bc=config.camera.R_bc)
+    sim = sequence.simulate(traj, config, seed=0, prior_biases=True)
+    no_gap_noise = dataclasses.replace(config, imu=dataclasses.replace(
+        config.imu, gap_gyro_density=0.0, gap_accel_density=0.0))
+    for t_gap in (2.0, 3.5, 5.0, 6.5, 8.0, 9.5):
+        for length_s in (0.2, 0.5):
+            nees = _gap_nees(config, sim, traj, t_gap, length_s)
+            nees_imu = _gap_nees(no_gap_noise, sim, traj, t_gap, length_s)
+            print(f"gap {length_s} s at {t_gap} s: NEES {nees:.2f}, with the IMU's noise "
+                  f"{nees_imu:.0f}")
+            assert nees < 27.9 and (length_s < 0.5 or nees_imu > 100.0)
