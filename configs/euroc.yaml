@@ -15,7 +15,7 @@ imu:
   rate_hz: 200.0
   gravity: 9.81            # m/s^2
   max_gap_s: 0.05          # s, longer IMU gaps are propagated across with a warning
-  max_bridge_s: 1.0        # s, longer ones restart the filter on their far side
+  max_bridge_s: 6.0        # s, longer ones restart the filter on their far side
   gap_gyro_density: 0.3    # rad/s/sqrt(Hz): inside a bridged gap the interpolated rate and
   gap_accel_density: 1.5   # m/s^2/sqrt(Hz)   specific force have these noise densities
 topics:

@@ -121,25 +121,40 @@ def test_bad_imu(asl, tmp_path, capsys, edit, fragment):
     _expect_error(capsys, _run(asl, tmp_path / "o"), str(asl), fragment)
 
 
-@pytest.mark.parametrize("cut,warning,frames,restarts", [
-    (slice(500, 541), "IMU gap of 0.210 s after t = 1403715275.757 s: propagated across it", 7, 0),
-    (slice(560, 801), "over imu.max_bridge_s = 1.0 s: the filter restarts after it", 3, 1),
-    (slice(0, 80), "1 frames before the first IMU sample (t = 1403715273.662 s) skipped", 6, 0),
+@pytest.mark.parametrize("cut,warning,frames,restarts,drift_m", [
+    (slice(500, 541), "IMU gap of 0.210 s after t = 1403715275.757 s: propagated across it", 7, 0,
+     0.1),
+    (slice(560, 801), "IMU gap of 1.210 s after t = 1403715276.057 s: propagated across it", 7, 0,
+     0.3),
+    (slice(560, 801), "over imu.max_bridge_s = 1.0 s: the filter restarts after it", 3, 1, 0.1),
+    (slice(0, 80), "1 frames before the first IMU sample (t = 1403715273.662 s) skipped", 6, 0,
+     0.1),
 ])
-def test_imu_gaps_are_bridged_or_restart_the_filter(asl, tmp_path, capsys, cut, warning, frames,
-                                                    restarts):
-    """A 0.21 s gap is propagated across, a 1.21 s one restarts the filter after it (the four
-    frames inside it are skipped), images before the first IMU sample are skipped: the run
-    goes on in each case. (12 frames 0.4 s apart; static initialization takes the first 2 s.)"""
+def test_imu_gaps_are_bridged_or_restart_the_filter(asl, tmp_path, capsys, config, cut, warning,
+                                                    frames, restarts, drift_m):
+    """A 0.21 s gap and a 1.21 s one are propagated across (`imu.max_bridge_s` 6 s), the 1.21 s
+    one restarts the filter after it with `imu.max_bridge_s` 1 s (the four frames inside it
+    are skipped), images before the first IMU sample are skipped: the run goes on in each
+    case, the still camera stays within ``drift_m``. (12 frames 0.4 s apart; static
+    initialization takes the first 2 s.) Bridged, the 1.21 s gap's unknown motion
+    (`imu.gap_accel_density`) is held by three frames only: measured 0.21 m of drift, where
+    a rendered hovering flight at 20 Hz with a 1.5 s dropout stays at 0.0038 m of ATE (as
+    without it; restarting after the gap instead: 17.4 m)."""
     path, header, rows = _imu_rows(asl)
     del rows[cut]
     path.write_text("\n".join([header, *rows]) + "\n")
-    assert _run(asl, tmp_path / "o") == 0
+    extra = []
+    if restarts:
+        data = config_to_dict(config)
+        data["imu"]["max_bridge_s"] = 1.0
+        (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(data))
+        extra = ["--config", str(tmp_path / "cfg.yaml")]
+    assert _run(asl, tmp_path / "o", *extra) == 0
     assert warning in capsys.readouterr().err
     metrics = json.loads((tmp_path / "o" / "metrics.json").read_text())
     traj = np.loadtxt(tmp_path / "o" / "trajectory.txt")
     assert metrics["frames"] == len(traj) == frames and metrics["imu_gap_restarts"] == restarts
-    assert np.all(np.isfinite(traj)) and np.linalg.norm(traj[:, 1:4], axis=1).max() < 0.1
+    assert np.all(np.isfinite(traj)) and np.linalg.norm(traj[:, 1:4], axis=1).max() < drift_m
 
 
 def test_dropped_and_black_frames_coast(asl, tmp_path, capsys):
