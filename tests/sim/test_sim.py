@@ -76,8 +76,8 @@ def _integrate(traj, config, rate_hz, duration_s=10.0):
     (chunk,) = imu_chunks(data.t, data.gyro_b, data.accel_b, 0.0, duration_s, len(data.t))
 
     def step(nav, sample):
-        dt, gyro_b, accel_b = sample
-        return ins.mechanize(nav, dt, gyro_b, accel_b, config.noise, config.imu.gravity), None
+        return ins.mechanize(nav, sample.dt, sample.gyro_b, sample.accel_b, config.noise,
+                             config.imu.gravity), None
 
     nav, _ = jax.lax.scan(step, nav, chunk)
     dp_m = np.linalg.norm(np.asarray(nav.p_n) - s.p_n[1])
