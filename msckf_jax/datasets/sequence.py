@@ -17,6 +17,21 @@ from msckf_jax.datasets.groundtruth import GroundTruth
 from msckf_jax.errors import InputError
 
 
+def interp_rows(t, t_data, y) -> np.ndarray:
+    """The columns of ``y`` (N, D), sampled at ``t_data`` (N,), linearly interpolated at ``t``
+    (held at the ends): (..., D)."""
+    y = np.asarray(y)
+    return np.stack([np.interp(t, t_data, y[:, j]) for j in range(y.shape[1])], axis=-1)
+
+
+def spacing_around(t_data, t) -> np.ndarray:
+    """The spacing (s) of the two samples of ``t_data`` (increasing, 2 or more) around each of
+    ``t`` (the first or last two outside them)."""
+    t_data = np.asarray(t_data)
+    j = np.clip(np.searchsorted(t_data, t), 1, len(t_data) - 1)
+    return t_data[j] - t_data[j - 1]
+
+
 class ImuSamples(NamedTuple):
     """IMU samples in the body frame."""
 

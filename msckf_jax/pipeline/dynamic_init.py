@@ -234,8 +234,8 @@ def _refine(tracks: dict, p_f: dict, y, pre: Preintegrated, R_bc, p_bc, gravity:
     y, rms = y.copy(), np.inf
     prior_sigma = np.asarray(prior_sigma, dtype=float)
     held = prior_sigma <= 0
-    prior = np.diag(np.repeat(np.where(held, 0.0, 1.0 / np.where(held, 1.0, prior_sigma) ** 2),
-                              [3, 3, 1]))
+    inv_var = np.divide(1.0, prior_sigma**2, out=np.zeros(3), where=~held)
+    prior = np.diag(np.repeat(inv_var, [3, 3, 1]))
     basis = np.zeros((13, 12))
     basis[:3, :3], basis[6:, 5:] = np.eye(3), np.eye(7)
     basis = basis[:, :11] if held[2] else basis

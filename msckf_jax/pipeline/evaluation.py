@@ -17,6 +17,7 @@ from evo.core import geometry, lie_algebra, metrics, sync
 from evo.core.trajectory import PoseTrajectory3D
 
 from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth
+from msckf_jax.datasets.sequence import interp_rows, spacing_around
 from msckf_jax.errors import InputError
 
 MAX_TIME_DIFF_S = 0.05  # s, farthest ground-truth sample an estimate pose is associated with
@@ -52,11 +53,8 @@ def associate(t_est, t_gt, p_gt, max_gap: float = 0.1):
     ``max_gap`` s apart) and a validity mask."""
     t_est, t_gt = np.asarray(t_est), np.asarray(t_gt)
     inside = (t_est >= t_gt[0]) & (t_est <= t_gt[-1])
-    j = np.clip(np.searchsorted(t_gt, t_est), 1, len(t_gt) - 1)
-    gap = t_gt[j] - t_gt[j - 1]
-    ok = inside & (gap <= max_gap)
-    p = np.stack([np.interp(t_est, t_gt, p_gt[:, k]) for k in range(3)], axis=1)
-    return p, ok
+    ok = inside & (spacing_around(t_gt, t_est) <= max_gap)
+    return interp_rows(t_est, t_gt, p_gt), ok
 
 
 def align_se3(p, p_ref) -> Alignment:

@@ -146,15 +146,15 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     key = repr((config.camera, config.imu, config.calibration, fcfg))  # what filt closes over
     init, step, on_frame, output = (stored(f, key) for f in (filt.init, filt.propagate,
                                                               filt.on_frame, frame_output))
-    offset0 = None if time_offset_s is None else float64_array(time_offset_s)
+    start_offset = None if time_offset_s is None else float64_array(time_offset_s)
 
     def fresh(nav):
         """The initial state at ``nav``: initial covariance, empty window, the start's
         calibration (no host-side JAX operation: each would be a program to load)."""
         state = init(nav, noise, None, gyro_at(imu, float(nav.t)))
-        if offset0 is None:
+        if start_offset is None:
             return state
-        return state._replace(calib=state.calib._replace(time_offset_s=offset0))
+        return state._replace(calib=state.calib._replace(time_offset_s=start_offset))
 
     state, plans = fresh(nav0), planner_for(config)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))

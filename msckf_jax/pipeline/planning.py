@@ -32,7 +32,7 @@ import numpy as np
 from msckf_jax.config import Config
 from msckf_jax.core.state import FramePlan, ImuChunk
 from msckf_jax.core.update import Z975
-from msckf_jax.datasets.sequence import ImuSamples
+from msckf_jax.datasets.sequence import ImuSamples, interp_rows, spacing_around
 from msckf_jax.datasets.tracks import TrackSequence
 
 
@@ -233,14 +233,13 @@ def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int,
     inner = t_imu[(t_imu > t0) & (t_imu < t1)]
     knots = np.concatenate([[t0], inner, [t1]])
     meas = np.concatenate([np.asarray(gyro_b, float), np.asarray(accel_b, float)], axis=1)
-    at_knots = np.stack([np.interp(knots, t_imu, meas[:, j]) for j in range(6)], axis=1)
+    at_knots = interp_rows(knots, t_imu, meas)
     dt = np.diff(knots)
     mean = 0.5 * (at_knots[1:] + at_knots[:-1])
     keep = dt > 0
     dt, mean = dt[keep], mean[keep]
-    after = np.clip(np.searchsorted(t_imu, 0.5 * (knots[1:] + knots[:-1])[keep]), 1,
-                    max(len(t_imu) - 1, 1))  # each interval's samples: after - 1, after
-    gap = (t_imu[after] - t_imu[after - 1] > max_gap_s).astype(float)
+    mids = 0.5 * (knots[1:] + knots[:-1])[keep]  # each interval between two samples
+    gap = (spacing_around(t_imu, mids) > max_gap_s).astype(float)
     chunks = []
     for start in range(0, max(len(dt), 1), capacity):
         part = slice(start, start + capacity)
@@ -261,7 +260,7 @@ def imu_gaps(imu: ImuSamples, max_gap_s: float) -> list[tuple[float, float]]:
 
 def gyro_at(imu: ImuSamples, t) -> np.ndarray:
     """The measured body rate (rad/s, linearly interpolated) at times ``t`` (s): (..., 3)."""
-    return np.stack([np.interp(t, imu.t, imu.gyro_b[:, j]) for j in range(3)], -1)
+    return interp_rows(t, imu.t, imu.gyro_b)
 
 
 def imu_around(imu: ImuSamples, t0: float, t1: float) -> ImuSamples:

@@ -10,6 +10,7 @@ import numpy as np
 
 from msckf_jax.config import Config
 from msckf_jax.datasets.groundtruth import GroundTruth
+from msckf_jax.datasets.sequence import interp_rows
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.sim.features import FeatureTracks, room_landmarks, simulate_tracks
 from msckf_jax.sim.imu import ImuData, sample_times, synthesize_imu
@@ -38,13 +39,10 @@ def truth_at(traj: Trajectory, imu: ImuData, t) -> GroundTruth:
     s = evaluate(traj, t)
     return GroundTruth(
         t=s.t, p_n=s.p_n, q_nb=quaternions(s.R_nb), v_n=s.v_n,
-        bg_b=_interp_rows(s.t, imu.t, imu.bg_b), ba_b=_interp_rows(s.t, imu.t, imu.ba_b),
+        bg_b=interp_rows(s.t, imu.t, imu.bg_b), ba_b=interp_rows(s.t, imu.t, imu.ba_b),
     )
 
 
-def _interp_rows(t, t_data, y):
-    """Columns of ``y`` (N, D) sampled at ``t_data``, linearly interpolated at ``t``."""
-    return np.stack([np.interp(t, t_data, y[:, j]) for j in range(y.shape[1])], axis=-1)
 
 
 def room_box(traj: Trajectory, margin_m=3.0) -> tuple[np.ndarray, np.ndarray]:
