@@ -79,9 +79,12 @@ def bench_frontend(config, passes: int = 4, warmup: int = 5) -> dict:
     return result
 
 
-def bench_propagation(config, repeats=200) -> dict:
+def bench_propagation(config, repeats=200, steps=100) -> dict:
     """10 IMU intervals (one 20 Hz frame of a 200 Hz IMU) with N_max clone slots, in the chunk
-    the online filter cuts them into (`imu_chunks` trimmed: 16 wide)."""
+    the online filter cuts them into (`imu_chunks` trimmed: 16 wide): one call of its own
+    (``propagate_ms``, the call's overhead included), and inside a program, as in the online
+    filter's frame program and the compiled replay (``propagate_in_program_ms``: a loop of
+    ``steps`` propagations in one call, per propagation)."""
     filt = make_filter(config)
     nav = nav_state(0.0, [1.0, 0, 0, 0], [0.5, 0, 0], [0, 0, 0])
     state = filt.init(nav, config.noise)
@@ -92,7 +95,11 @@ def bench_propagation(config, repeats=200) -> dict:
     noise = jax.device_put(config.noise)  # once, as `run_frames` does
     propagate = top_level_jit(filt.propagate)  # with the options `run_frames`'s programs have
     compile_s, ms = _timed(lambda: propagate(state, chunk, noise), repeats)
-    return {"propagate_ms": ms, "propagate_compile_s": compile_s}
+    looped = top_level_jit(lambda s, c, n: jax.lax.fori_loop(
+        0, steps, lambda _, s: filt.propagate(s, c, n), s))
+    _, loop_ms = _timed(lambda: looped(state, chunk, noise), 5)
+    return {"propagate_ms": ms, "propagate_compile_s": compile_s,
+            "propagate_in_program_ms": loop_ms / steps}
 
 
 def bench_on_frame(config, n_features=40, repeats=50) -> dict:

@@ -30,7 +30,10 @@ class Filter(NamedTuple):
     start from, default the configured one; ``omega_b``: the gyro's rate at ``nav.t``, rad/s,
     which moves the first clone over the clock offset, default 0);
     ``propagate(state, chunk, noise)``;
-    ``on_frame(state, plan, noise) -> (state, report)``; all three jitted.
+    ``on_frame(state, plan, noise) -> (state, report)``;
+    ``frame(state, chunk, plan, noise) -> (state, report)``: ``propagate`` then ``on_frame``,
+    a frame in one program (the compiled replay's step, and the online filter's with what
+    the host reads back); all four jitted.
 
     ``on_frame`` drops lost landmarks and tries the zero-velocity update (``before``), runs
     the MSCKF update of the plan's rows and initializes the landmarks they promote
@@ -40,6 +43,7 @@ class Filter(NamedTuple):
     init: callable
     propagate: callable
     on_frame: callable
+    frame: callable
 
 
 def make_filter(config: Config) -> Filter:
@@ -126,4 +130,7 @@ def _make_filter(camera, imu, ccfg, fcfg) -> Filter:
         return after(state, plan, noise, report._replace(still=still,
                                                          nll=report.nll + zupt_nll))
 
-    return Filter(jax.jit(init), jax.jit(propagate), jax.jit(on_frame))
+    def frame(state: FilterState, chunk, plan: FramePlan, noise):
+        return on_frame(propagate(state, chunk, noise), plan, noise)
+
+    return Filter(jax.jit(init), jax.jit(propagate), jax.jit(on_frame), jax.jit(frame))

@@ -79,10 +79,13 @@ class StoredProgram:
     kept in ``directory``: a later process calls them without tracing or lowering the Python
     function again (seconds per program), and the persistent compilation cache then finds the
     compiled code. ``key`` names what the function closes over (its static settings). Calls
-    from several threads at once trace and compile a signature once (the others wait)."""
+    from several threads at once trace and compile a signature once (the others wait).
+    ``donate``: the positions of the arguments whose buffers the program may reuse (they
+    are invalid after the call)."""
 
-    def __init__(self, jitted, directory, key: str):
+    def __init__(self, jitted, directory, key: str, donate: tuple[int, ...] = ()):
         self.jitted, self.directory, self.key = jitted, Path(directory), key
+        self.donate = donate
         self.programs = {}
         self.lock = threading.Lock()
 
@@ -118,7 +121,8 @@ class StoredProgram:
             program = self.programs.get(signature)
             if program is not None:
                 return program(*args)
-            program = top_level_jit(self._load_or_export(args, signature).call)
+            program = top_level_jit(self._load_or_export(args, signature).call,
+                                    donate_argnums=self.donate)
             out = program(*args)  # compiled, or loaded from the cache, on this first call
             self.programs[signature] = program
         release_free_memory()
@@ -148,28 +152,29 @@ def _class(name: str) -> type:
 
 
 @functools.lru_cache(maxsize=32)
-def _with_options(jitted):
-    return top_level_jit(jitted)
+def _with_options(jitted, donate: tuple[int, ...]):
+    return top_level_jit(jitted, donate_argnums=donate)
 
 
 _LOADED: collections.OrderedDict = collections.OrderedDict()  # (name, key, directory) -> program
 _LOADED_MAX = 16  # a few configurations' programs (an on_frame program holds ~100 MB)
 
 
-def stored(jitted, key: str):
+def stored(jitted, key: str, donate: tuple[int, ...] = ()):
     """``jitted`` as a `StoredProgram` in the compilation cache's directory when the cache is
     on (`enable_compilation_cache`), else ``jitted`` compiled with `msckf_jax.core.xla`'s
-    options (either way the program the online filter runs). The same object for the same
-    function name, ``key`` and directory while it is among the last `_LOADED_MAX` asked for,
-    so that runs after the first in one process (a benchmark, a sweep) load nothing again
+    options (either way the program the online filter runs), the arguments at ``donate``
+    donated. The same object for the same function name, ``key``, ``donate`` and directory
+    while it is among the last `_LOADED_MAX` asked for, so that runs after the first in one
+    process (a benchmark, a sweep) load nothing again
     (loading a run's programs, six then, took 1 s of the 1.8 s of a second replay of the
     real tracks)."""
     directory = jax.config.jax_compilation_cache_dir
     if directory is None:
-        return _with_options(jitted)
-    index = (getattr(jitted, "__name__", "program"), key, str(directory))
+        return _with_options(jitted, donate)
+    index = (getattr(jitted, "__name__", "program"), key, donate, str(directory))
     if index not in _LOADED:
-        _LOADED[index] = StoredProgram(jitted, Path(directory) / "exported", key)
+        _LOADED[index] = StoredProgram(jitted, Path(directory) / "exported", key, donate)
         while len(_LOADED) > _LOADED_MAX:
             _LOADED.popitem(last=False)
     _LOADED.move_to_end(index)

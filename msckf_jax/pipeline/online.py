@@ -3,6 +3,7 @@ divergence detection and reset; and the online frontend hand-off (each image tra
 filter's predicted rotation)."""
 
 import enum
+import functools
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -14,7 +15,7 @@ import numpy as np
 
 from msckf_jax.config import Config, FilterConfig
 from msckf_jax.core.camera import camera_from_config
-from msckf_jax.core.filter import make_filter
+from msckf_jax.core.filter import Filter, make_filter
 from msckf_jax.core.slam import landmark_positions
 from msckf_jax.core.state import (
     CORE_DIM,
@@ -40,6 +41,7 @@ from msckf_jax.frontend.tracker import (
 )
 from msckf_jax.pipeline.compilation import stored
 from msckf_jax.pipeline.planning import (
+    frame_chunk_width,
     frame_chunks,
     frames_by_index,
     gyro_at,
@@ -144,8 +146,9 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     fcfg = config.filter
     filt = make_filter(config)
     key = repr((config.camera, config.imu, config.calibration, fcfg))  # what filt closes over
-    init, step, on_frame, output = (stored(f, key) for f in (filt.init, filt.propagate,
-                                                              filt.on_frame, frame_output))
+    init, step, output = (stored(f, key) for f in (filt.init, filt.propagate, frame_output))
+    frame = stored(frame_program(filt), key, donate=(0,))  # the state: updated in place
+    width = frame_chunk_width(frame_t, imu, fcfg.max_imu_per_frame)
     start_offset = None if time_offset_s is None else float64_array(time_offset_s)
 
     def fresh(nav):
@@ -163,20 +166,21 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     gaps = [g for g in imu_gaps(imu, config.imu.max_gap_s) if g[0] >= t_now]
     warn = warn or warn_stderr
 
-    def propagate(state, t0, t1):
-        if t1 <= t0:  # the first frame, at the start: no program for a chunk of no step
-            return state
-        for chunk in frame_chunks(imu, t0, t1, fcfg.max_imu_per_frame, trim=True,
-                                  max_gap_s=config.imu.max_gap_s):
-            state = step(state, chunk, noise)
-        return state
+    def chunks(t0, t1, last_width=None):
+        return frame_chunks(imu, t0, max(t1, t0), fcfg.max_imu_per_frame, trim=True,
+                            max_gap_s=config.imu.max_gap_s, last_width=last_width)
 
     def dispatch(state, plans, t0, t1, features):
-        """The frame at ``t1`` propagated from ``t0`` and updated: its state, and what
-        `settle` reads back of it (not waited for)."""
+        """The frame at ``t1`` propagated from ``t0`` (at the start: not at all) and updated,
+        in one program (the intervals a frame chunk does not hold, before it, in programs of
+        their own): its state (``state`` is consumed), and what `settle` reads back of it
+        (not waited for)."""
         plan, stats = plans.plan(*features, imu_window(imu, t1, fcfg.zupt_window_s))
-        state, report = on_frame(propagate(state, t0, t1), plan, noise)
-        return state, (output(state), report, stats)
+        *leading, last = chunks(t0, t1, width)
+        for chunk in leading:
+            state = step(state, chunk, noise)
+        state, outputs, report = frame(state, last, plan, noise)
+        return state, (outputs, report, stats)
 
     def settle(pending):
         """Read back and record a dispatched frame; on a divergence, the reset (state and
@@ -195,17 +199,15 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         return reset
 
     def warm_up(state):
-        """The programs of a frame after the first (propagation over one frame interval,
-        read-back) compiled on a thread while the first frame's `on_frame` compiles; their
-        result is not used (errors are the loop's to raise)."""
-        if first + 1 < len(frame_t) and frame_t[first + 1] <= imu.t[-1]:
-            output(propagate(state, float(frame_t[first]), float(frame_t[first + 1])))
+        """The read-back of a reset compiled on a thread while the first frame's program
+        compiles (its result is not used; errors are the loop's to raise)."""
+        output(state)
 
     pending = None  # (k, t, handles) of the frame dispatched last, not yet read back
     start = time.perf_counter()
     with ThreadPoolExecutor(1, thread_name_prefix="msckf-jax-warm-up") as warming, \
             ObserveAhead(observe) as frontend:
-        warming.submit(warm_up, state)
+        warming.submit(warm_up, fresh(nav0))  # its own: the first frame consumes ``state``
         for k in range(first, len(frame_t)):
             t_frame = float(frame_t[k])
             if pending is not None and ((gaps and gaps[0][0] < t_frame)
@@ -221,7 +223,9 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                 warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s, over "
                      f"imu.max_bridge_s = {config.imu.max_bridge_s} s: the filter restarts "
                      "after it")
-                nav = jax.device_get(propagate(state, t_now, t_gap).nav)
+                for chunk in chunks(t_now, t_gap):
+                    state = step(state, chunk, noise)
+                nav = jax.device_get(state.nav)
                 state = init(nav._replace(t=t_end), noise, state.calib, gyro_at(imu, t_end))
                 plans, log.gated_streak = planner_for(config), 0
                 t_now, log.restarts = t_end, log.restarts + 1
@@ -295,6 +299,18 @@ class _FrameLog:
                          np.asarray(P_imu), np.asarray(points).reshape(len(t), -1, 3), stacked,
                          cal, np.asarray(sigma).reshape(-1, 7), self.too_short,
                          self.over_capacity, self.resets, self.restarts, wall_s, waiting_s)
+
+
+@functools.lru_cache(maxsize=8)
+def frame_program(filt: Filter):
+    """The jitted ``(state, chunk, plan, noise) -> (state, frame_output(state), report)``: a
+    frame (`Filter.frame`: propagation and ``on_frame``) and what the host reads back of it,
+    one call per frame."""
+    def frame(state: FilterState, chunk, plan, noise):
+        state, report = filt.frame(state, chunk, plan, noise)
+        return state, frame_output(state), report
+
+    return jax.jit(frame)
 
 
 @jax.jit

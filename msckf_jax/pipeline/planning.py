@@ -215,7 +215,8 @@ def frames_by_index(tracks: TrackSequence):
 
 
 def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int,
-               trim: bool = False, max_gap_s: float = np.inf) -> list[ImuChunk]:
+               trim: bool = False, max_gap_s: float = np.inf,
+               last_width: int | None = None) -> list[ImuChunk]:
     """Host side: the intervals from ``t0`` to ``t1`` (s) cut at the IMU sample times.
 
     Each interval carries the mean of the linearly interpolated measurements at its ends
@@ -223,7 +224,10 @@ def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int,
     apart. Samples may have any spacing; ``t_imu`` must be increasing and cover
     ``[t0, t1]``. Returns chunks of at most ``capacity`` intervals, padded with ``dt = 0`` to
     ``capacity``; ``trim``: to the next power of two (at least 8, at most ``capacity``), so a
-    frame propagates about the steps it has, with a few chunk widths.
+    frame propagates about the steps it has, with a few chunk widths. ``last_width``: the
+    last chunk holds the last (at most) ``last_width`` intervals padded to exactly that width
+    (the online filter's frame program, one width for every frame), the intervals before it
+    are chunked as above (none: the last chunk is the only one).
     """
     t_imu = np.asarray(t_imu, dtype=np.float64)
     if t1 < t0:
@@ -240,11 +244,18 @@ def imu_chunks(t_imu, gyro_b, accel_b, t0: float, t1: float, capacity: int,
     dt, mean = dt[keep], mean[keep]
     mids = 0.5 * (knots[1:] + knots[:-1])[keep]  # each interval between two samples
     gap = (spacing_around(t_imu, mids) > max_gap_s).astype(float)
+    if last_width is None:
+        parts = [slice(start, start + capacity) for start in range(0, max(len(dt), 1), capacity)]
+    else:
+        lead = max(len(dt) - last_width, 0)
+        parts = [slice(start, min(start + capacity, lead)) for start in range(0, lead, capacity)]
+        parts.append(slice(lead, len(dt)))
     chunks = []
-    for start in range(0, max(len(dt), 1), capacity):
-        part = slice(start, start + capacity)
+    for k, part in enumerate(parts):
         n = len(dt[part])
-        width = min(capacity, max(8, 1 << max(n - 1, 0).bit_length())) if trim else capacity
+        width = trimmed_width(n, capacity) if trim else capacity
+        if last_width is not None and k == len(parts) - 1:
+            width = last_width
         d, g = np.zeros(width), np.zeros(width)
         m = np.zeros((width, 6))
         d[:n], m[:n], g[:n] = dt[part], mean[part], gap[part]
@@ -270,6 +281,22 @@ def imu_around(imu: ImuSamples, t0: float, t1: float) -> ImuSamples:
 
 
 def frame_chunks(imu: ImuSamples, t0: float, t1: float, capacity: int, trim: bool = False,
-                 max_gap_s: float = np.inf) -> list[ImuChunk]:
+                 max_gap_s: float = np.inf, last_width: int | None = None) -> list[ImuChunk]:
     """`imu_chunks` of the samples around ``[t0, t1]`` (s): the IMU from one frame to the next."""
-    return imu_chunks(*imu_around(imu, t0, t1), t0, t1, capacity, trim, max_gap_s)
+    return imu_chunks(*imu_around(imu, t0, t1), t0, t1, capacity, trim, max_gap_s, last_width)
+
+
+def frame_chunk_width(frame_t, imu: ImuSamples, capacity: int) -> int:
+    """The width of the online filter's frame chunk (`imu_chunks`' ``last_width``): the
+    trimmed width of a median frame interval's IMU intervals (its samples, and one more where
+    it starts between two), so that nearly every frame propagates in its frame program."""
+    frame_dt = float(np.median(np.diff(frame_t))) if len(frame_t) > 1 else 0.0
+    imu_dt = float(np.median(np.diff(imu.t))) if len(imu.t) > 1 else np.inf
+    n = int(np.ceil(frame_dt / imu_dt - 1e-6)) + 1 if imu_dt > 0 else capacity
+    return trimmed_width(n, capacity)
+
+
+def trimmed_width(n: int, capacity: int) -> int:
+    """The chunk width for ``n`` intervals: the next power of two, at least 8, at most
+    ``capacity``."""
+    return min(capacity, max(8, 1 << max(n - 1, 0).bit_length()))

@@ -181,8 +181,7 @@ def _replay_program(filt: Filter):
         @jax.checkpoint
         def body(state, frame):
             chunk, plan = frame
-            state = filt.propagate(state, chunk, noise)
-            state, report = filt.on_frame(state, plan, noise)
+            state, report = filt.frame(state, chunk, plan, noise)
             nav = state.nav
             return state, ReplayResult(nav.p_n, nav.q_nb, nav.v_n,
                                        state.P[:IMU_DIM, :IMU_DIM], report, state.calib,

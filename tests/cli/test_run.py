@@ -241,10 +241,10 @@ def test_second_run_compiles_nothing(asl, tmp_path):
         return sorted(p.name for p in cache.rglob("*") if p.is_file()), done.stderr
 
     first, log = run(tmp_path / "a")
-    assert len(first) >= 3  # propagate, on_frame, the start's helpers
+    assert len(first) >= 3  # frame, frame_output, the start's helpers
     stored = {name.split("-")[0] for name in first if name.endswith(".bin")}
-    assert {"propagate", "on_frame", "frame_output"} <= stored
-    assert "Finished tracing on_frame" in log
+    assert {"frame", "frame_output"} <= stored
+    assert "Finished tracing frame" in log
     second, log = run(tmp_path / "b")
     assert second == first
     for name in stored:

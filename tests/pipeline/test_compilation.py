@@ -54,9 +54,9 @@ def test_calls_on_two_threads_at_once_trace_and_compile_once(tmp_path, monkeypat
     """The online filter warms a program up on a thread while its loop may call it."""
     traces, compiled = [], []
 
-    def counting_jit(fun):
+    def counting_jit(fun, **kwargs):
         compiled.append(1)
-        return top_level_jit(fun)
+        return top_level_jit(fun, **kwargs)
 
     monkeypatch.setattr(compilation, "top_level_jit", counting_jit)
 

@@ -6,7 +6,14 @@ import pytest
 
 from msckf_jax.core.filter import make_filter
 from msckf_jax.core.state import nav_state
-from msckf_jax.pipeline.planning import ImuWindow, StillTest, TrackPlanner, imu_chunks
+from msckf_jax.datasets.sequence import ImuSamples
+from msckf_jax.pipeline.planning import (
+    ImuWindow,
+    StillTest,
+    TrackPlanner,
+    frame_chunk_width,
+    imu_chunks,
+)
 
 
 def test_imu_chunks_any_spacing():
@@ -52,6 +59,52 @@ def test_trimmed_imu_chunks_propagate_as_the_full_width_ones(config):
             states.append(state)
         for a, b in zip(*(jax.tree.leaves(s) for s in states)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=1e-18)
+
+
+def test_the_frame_chunk_holds_the_last_intervals_at_one_width(config):
+    """Online, a frame propagates in its frame program a chunk of one width (``last_width``):
+    it holds the frame interval's last intervals, those before it come in chunks of their own,
+    in order, and propagating them all gives the full-width chunks' state; at the start (no
+    interval) the chunk is padding, which leaves the state as it is."""
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.uniform(0.004, 0.006, 60))
+    gyro, accel = rng.normal(size=(60, 3)), rng.normal(size=(60, 3)) + [0.0, 0.0, 9.81]
+    filt = make_filter(config)
+    state0 = filt.init(nav_state(t[0], [1.0, 0, 0, 0], [0.5, 0, 0], [0, 0, 0]), config.noise)
+    for t1, widths in ((t[0] + 0.05, [16]), (t[0] + 0.02, [16]), (t[-1], [32, 16, 16])):
+        full = imu_chunks(t, gyro, accel, t[0], t1, capacity=32)
+        framed = imu_chunks(t, gyro, accel, t[0], t1, capacity=32, trim=True, last_width=16)
+        assert [len(c.dt) for c in framed] == widths
+        for field in ("dt", "gyro_b", "accel_b"):
+            steps = [np.asarray(getattr(c, field))[np.asarray(c.dt) > 0] for c in framed]
+            np.testing.assert_array_equal(
+                np.concatenate(steps), np.concatenate(
+                    [np.asarray(getattr(c, field))[np.asarray(c.dt) > 0] for c in full]))
+        assert np.count_nonzero(framed[-1].dt) == min(16, sum(np.count_nonzero(c.dt)
+                                                             for c in full))
+        states = []
+        for chunks in (full, framed):
+            state = state0
+            for chunk in chunks:
+                state = filt.propagate(state, chunk, config.noise)
+            states.append(state)
+        for a, b in zip(*(jax.tree.leaves(s) for s in states)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=1e-18)
+    (padding,) = imu_chunks(t, gyro, accel, t[3], t[3], capacity=32, trim=True, last_width=16)
+    assert len(padding.dt) == 16 and not np.any(padding.dt)
+    for a, b in zip(jax.tree.leaves(filt.propagate(state0, padding, config.noise)),
+                    jax.tree.leaves(state0)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("camera_hz, imu_hz, width", [(20, 200, 16), (30, 200, 8),
+                                                      (20, 400, 32), (4, 200, 32)])
+def test_frame_chunk_width_fits_a_frame_interval(camera_hz, imu_hz, width):
+    """The frame chunk holds a median frame interval's IMU intervals (one more where the frame
+    falls between two samples), as a power of two, at most the capacity."""
+    t = np.arange(0.0, 2.0, 1.0 / imu_hz)
+    imu = ImuSamples(t, np.zeros((len(t), 3)), np.zeros((len(t), 3)))
+    assert frame_chunk_width(np.arange(0.1, 1.9, 1.0 / camera_hz), imu, 32) == width
 
 
 def _planner(max_landmarks):

@@ -16,7 +16,7 @@ from msckf_jax.datasets.groundtruth import poses
 from msckf_jax.pipeline.compilation import stored
 from msckf_jax.pipeline.evaluation import ate_rmse
 from msckf_jax.pipeline.initialization import nav_state_at
-from msckf_jax.pipeline.online import run_frames, run_tracks
+from msckf_jax.pipeline.online import frame_program, run_frames, run_tracks
 from msckf_jax.pipeline.planning import frames_by_index, imu_frame_times
 from tests.helpers import compiled_variants
 
@@ -60,12 +60,13 @@ def test_still_start_is_held(v101_run, v101_groundtruth):
 def test_one_on_frame_program_for_every_update_size(v101_run, v101_tracks, v101_groundtruth,
                                                     config):
     """The run's frames update from 0 to over 8 features (more than one block of the update's
-    loop) with one compiled on_frame program and one propagate program (the first frame, at
-    the start, propagates nothing); a second run compiles nothing."""
+    loop) with one compiled frame program (the first frame, at the start, propagates a chunk
+    of padding) and no separate propagation (no frame interval has more IMU steps than the
+    frame chunk holds); a second run compiles nothing."""
     filt = make_filter(config)
-    programs = [stored(f, "") for f in (filt.propagate, filt.on_frame)]  # the cache is off
-    sizes = [compiled_variants(p) for p in programs]
-    assert sizes == [1, 1]  # propagate too: 10 IMU steps a frame, none before the first
+    programs = [stored(frame_program(filt), "", donate=(0,)), stored(filt.propagate, "")]
+    sizes = [compiled_variants(p) for p in programs]  # the cache is off: compiled jit functions
+    assert sizes == [1, 0]  # 10 IMU steps a frame, in a chunk of 16
     used = v101_run.reports.used + v101_run.reports.gated + v101_run.reports.failed
     assert used.min() == 0 and used.max() > UPDATE_CHUNK
     run_tracks(v101_tracks, config, nav_state_at(v101_groundtruth, float(v101_tracks.frame_t[0])))
