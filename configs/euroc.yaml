@@ -25,11 +25,13 @@ static_init:
   duration_s: 2.0          # s of still data averaged
   max_gyro_std: 0.02       # rad/s, std of 0.1 s means
   max_accel_std: 0.2       # m/s^2, std of 0.1 s means
+  max_disparity_px: 4.0    # px, median feature motion over the interval: above it the camera
+                           # moved (steady motion, no acceleration): not still
 dynamic_init:              # --init auto when the IMU is not still at the start
   window_s: 1.5            # s of frames and IMU solved for gravity and velocity
   refine_window_s: 3.0     # s, an accepted solution is then refined over this long a window
   min_features: 15         # features over 3 frames or more in the window
-  min_accel_std: 0.3       # m/s^2, spread of 0.1 s specific-force means needed (excitation)
+  min_accel_std: 0.1       # m/s^2, spread of 0.1 s specific-force means needed (excitation)
   max_gravity_error: 0.1   # relative error of the unconstrained gravity accepted
   refine_iterations: 10    # Gauss-Newton steps on the reprojection errors after it
   max_velocity_sigma: 0.15 # m/s, a solution less certain than this is refused

@@ -106,6 +106,8 @@ class StaticInitConfig:
     duration_s: float  # s, length of the still interval averaged
     max_gyro_std: float  # rad/s, per-axis std of 0.1 s means above which it is not still
     max_accel_std: float  # m/s^2, per-axis std of 0.1 s means above which it is not still
+    max_disparity_px: float  # px, median feature displacement over the interval above which
+    #                          the camera moved (a slow, steady motion the IMU cannot tell)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -6,7 +6,9 @@ at the start and dynamic otherwise.
 At rest the accelerometer measures ``f_b = R_nb^T [0, 0, g]``, so its mean gives roll and pitch
 (yaw is unobservable and set to 0); the mean rate is the gyro drift. Stillness is judged on the
 spread of 0.1 s means, so that rotor or engine vibration (high frequency, zero mean) on a
-vehicle standing still does not count as motion.
+vehicle standing still does not count as motion; and, where the frames are at hand, on the
+image (`camera_still`): a steady motion (no acceleration, a constant rate) passes the IMU's
+test, and a start at rest from it loses the filter.
 """
 
 from typing import NamedTuple
@@ -96,10 +98,14 @@ def start_state(init: str, imu: ImuSamples, t_first: float, gt: GroundTruth | No
         return Start(nav_state_at(gt, t_first, gt_source), "gt")
     if init not in ("static", "auto"):
         raise ValueError(f"start_state: unknown init {init!r}")
+    scfg = config.static_init
     try:
-        return Start(static_initialize(imu.t, imu.gyro_b, imu.accel_b,
-                                       t_first + config.static_init.duration_s,
-                                       config.static_init), "static")
+        nav = static_initialize(imu.t, imu.gyro_b, imu.accel_b, t_first + scfg.duration_s,
+                                scfg)
+        if features is not None:
+            camera_still(features, frame_t, t_first, t_first + scfg.duration_s,
+                         float(np.mean(config.camera.intrinsics[:2])), scfg.max_disparity_px)
+        return Start(nav, "static")
     except NotStillError as still_error:
         if init == "static" or features is None:
             raise
@@ -108,6 +114,47 @@ def start_state(init: str, imu: ImuSamples, t_first: float, gt: GroundTruth | No
             return Start(found.nav, "dynamic", found.sigma, found.time_offset_s)
         except NotInitializedError as err:
             raise NotInitializedError(f"--init auto: {still_error}; and {err}") from None
+
+
+MIN_JUDGED_FEATURES = 10  # features over half a still interval or more that judge it
+
+
+def camera_still(features, frame_t, t0: float, t1: float, focal_px: float,
+                 max_disparity_px: float) -> None:
+    """`NotStillError` when the camera moved over ``[t0, t1]`` (s, IMU clock) though the IMU
+    may look still (a steady motion): the image moved more than ``max_disparity_px`` over the
+    interval, that is its length times the median speed (px/s) of the features seen over half
+    of it or more, each its least-squares rate of motion (so white pixel noise averages out and
+    tracks need not live the whole interval). ``features(k) -> (ids, xy)`` (normalized) is
+    asked for every frame of the interval, in order (a tracker sees each); fewer than
+    `MIN_JUDGED_FEATURES` such features cannot tell, and do not refuse."""
+    frame_t = np.asarray(frame_t, dtype=np.float64)
+    k0 = int(np.searchsorted(frame_t, t0 - 1e-9))
+    k1 = int(np.searchsorted(frame_t, t1 + 1e-9)) - 1
+    span = frame_t[k1] - frame_t[k0] if k1 > k0 else 0.0
+    if span <= 0.0:
+        return
+    seen = [features(k) for k in range(k0, k1 + 1)]
+    ids = np.concatenate([np.asarray(i) for i, _ in seen])
+    xy = focal_px * np.concatenate([np.asarray(x, np.float64).reshape(-1, 2) for _, x in seen])
+    t = np.concatenate([np.full(len(i), frame_t[k0 + n] - frame_t[k0])
+                        for n, (i, _) in enumerate(seen)])
+    order = np.argsort(ids, kind="stable")  # each feature's observations in time order
+    ids, xy, t = ids[order], xy[order], t[order]
+    _, start, count = np.unique(ids, return_index=True, return_counts=True)
+    long = (t[start + count - 1] - t[start]) >= 0.5 * span
+    if np.count_nonzero(long) < MIN_JUDGED_FEATURES:
+        return
+    sums = np.add.reduceat(np.column_stack([t, t * t, xy, t[:, None] * xy]), start)[long]
+    n = count[long][:, None]
+    s_t, s_tt, s_x, s_tx = sums[:, :1], sums[:, 1:2], sums[:, 2:4], sums[:, 4:6]
+    rate = (n * s_tx - s_t * s_x) / (n * s_tt - s_t ** 2)  # px/s, per axis
+    moved = float(np.median(np.linalg.norm(rate, axis=1))) * span
+    if moved > max_disparity_px:
+        raise NotStillError(
+            f"static initialization: the camera moved in [{frame_t[k0]:.3f}, "
+            f"{frame_t[k1]:.3f}] s though the IMU may look still (the image moved {moved:.1f} "
+            f"px, median; static_init.max_disparity_px = {max_disparity_px})")
 
 
 def dynamic_start(features, frame_t, t_first: float, imu: ImuSamples,

@@ -9,7 +9,7 @@ import pytest
 from msckf_jax import cli
 from msckf_jax.config import with_calibration
 from msckf_jax.core.geometry import quat_to_rot
-from msckf_jax.errors import NotInitializedError
+from msckf_jax.errors import NotInitializedError, NotStillError
 from msckf_jax.pipeline import dynamic_init
 from msckf_jax.pipeline.dynamic_init import dynamic_initialize, gravity_on_sphere
 from msckf_jax.pipeline.initialization import nav_state_at, start_state
@@ -160,6 +160,28 @@ def test_still_start_through_auto_is_the_static_start(config):
     assert auto.method == static.method == "static" and auto.sigma == {}
     for a, b in zip(auto.nav, static.nav):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_steady_motion_the_imu_cannot_tell_from_rest_starts_in_motion(config):
+    """Built to break the static start: a slow steady flight (0.3 m/s, sways of 0.2 m/s^2),
+    whose IMU passes as still (the 0.1 s means spread under ``static_init``'s limits), so the
+    static start began at rest and the filter was lost (a rendered 40 s flight: 30 m ATE).
+    The camera shows the motion: ``static`` refuses, naming the image motion, and ``auto``
+    starts in motion once the sways excite the IMU enough, at the true velocity. (The still
+    start, where the image moves 1.1-1.4 px with the simulated 1 px noise, stays static: the
+    test above.)"""
+    traj = trajectory.slow_flight(14.0, R_bc=config.camera.R_bc)
+    sim = sequence.simulate(traj, config, seed=3, prior_biases=True)
+    tracks = sequence.track_sequence(sim)
+    frames = frames_by_index(tracks)
+    args = (tracks.imu(), float(tracks.frame_t[0]), None, None, config, lambda k: frames[k],
+            tracks.frame_t)
+    with pytest.raises(NotStillError, match="camera moved.*static_init.max_disparity_px"):
+        start_state("static", *args)
+    start = start_state("auto", *args)
+    assert start.method == "dynamic"
+    tilt, v_err = _start_errors(start.nav, nav_state_at(sim.truth, float(start.nav.t)))
+    assert tilt < 1.0 and v_err < 0.05  # deg, m/s (the speed is 0.3 m/s)
 
 
 def _projection_case(config, bg_scale):
