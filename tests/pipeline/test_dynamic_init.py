@@ -28,6 +28,16 @@ def _window(sim, config, seconds=None):
     return frames_by_index(tracks)[:n], tracks.frame_t[:n], tracks.imu()
 
 
+def _start_args(traj, config, seed):
+    """A simulated flight along ``traj`` and `start_state`'s arguments after ``init`` for it
+    (no ground truth, its tracks)."""
+    sim = sequence.simulate(traj, config, seed=seed, prior_biases=True)
+    tracks = sequence.track_sequence(sim)
+    frames = frames_by_index(tracks)
+    return sim, (tracks.imu(), float(tracks.frame_t[0]), None, None, config,
+                 lambda k: frames[k], tracks.frame_t)
+
+
 def _start_errors(nav, truth):
     """Tilt error (deg) and body-frame velocity error (m/s) of ``nav`` against ``truth``."""
     R_t, R_e = np.asarray(quat_to_rot(truth.q_nb)), np.asarray(quat_to_rot(nav.q_nb))
@@ -150,12 +160,7 @@ def test_still_start_through_auto_is_the_static_start(config):
     (With rotor-like vibration of 0.8 m/s^2 per sample the 0.1 s means spread 0.39 m/s^2, over
     ``static_init.max_accel_std``: then ``static`` refuses and ``auto`` initializes in
     motion once the flight starts.)"""
-    traj = trajectory.still_start(8.0, R_bc=config.camera.R_bc)
-    sim = sequence.simulate(traj, config, seed=2, prior_biases=True)
-    tracks = sequence.track_sequence(sim)
-    frames = frames_by_index(tracks)
-    args = (tracks.imu(), float(tracks.frame_t[0]), None, None, config, lambda k: frames[k],
-            tracks.frame_t)
+    _, args = _start_args(trajectory.still_start(8.0, R_bc=config.camera.R_bc), config, 2)
     auto, static = start_state("auto", *args), start_state("static", *args)
     assert auto.method == static.method == "static" and auto.sigma == {}
     for a, b in zip(auto.nav, static.nav):
@@ -170,12 +175,7 @@ def test_steady_motion_the_imu_cannot_tell_from_rest_starts_in_motion(config):
     starts in motion once the sways excite the IMU enough, at the true velocity. (The still
     start, where the image moves 1.1-1.4 px with the simulated 1 px noise, stays static: the
     test above.)"""
-    traj = trajectory.slow_flight(14.0, R_bc=config.camera.R_bc)
-    sim = sequence.simulate(traj, config, seed=3, prior_biases=True)
-    tracks = sequence.track_sequence(sim)
-    frames = frames_by_index(tracks)
-    args = (tracks.imu(), float(tracks.frame_t[0]), None, None, config, lambda k: frames[k],
-            tracks.frame_t)
+    sim, args = _start_args(trajectory.slow_flight(14.0, R_bc=config.camera.R_bc), config, 3)
     with pytest.raises(NotStillError, match="camera moved.*static_init.max_disparity_px"):
         start_state("static", *args)
     start = start_state("auto", *args)

@@ -51,14 +51,19 @@ def test_trimmed_imu_chunks_propagate_as_the_full_width_ones(config):
         assert [len(c.dt) for c in trimmed] == widths
         assert sum(np.count_nonzero(c.dt) for c in trimmed) == sum(
             np.count_nonzero(c.dt) for c in full)
-        states = []
-        for chunks in (full, trimmed):
-            state = state0
-            for chunk in chunks:
-                state = filt.propagate(state, chunk, config.noise)
-            states.append(state)
-        for a, b in zip(*(jax.tree.leaves(s) for s in states)):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=1e-18)
+        _assert_same_propagation(filt, state0, full, trimmed, config.noise, rtol=1e-14)
+
+
+def _assert_same_propagation(filt, state0, chunks_a, chunks_b, noise, rtol):
+    """Propagating ``state0`` through either list of chunks gives the same state."""
+    states = []
+    for chunks in (chunks_a, chunks_b):
+        state = state0
+        for chunk in chunks:
+            state = filt.propagate(state, chunk, noise)
+        states.append(state)
+    for a, b in zip(*(jax.tree.leaves(s) for s in states)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=rtol, atol=1e-18)
 
 
 def test_the_frame_chunk_holds_the_last_intervals_at_one_width(config):
@@ -82,14 +87,7 @@ def test_the_frame_chunk_holds_the_last_intervals_at_one_width(config):
                     [np.asarray(getattr(c, field))[np.asarray(c.dt) > 0] for c in full]))
         assert np.count_nonzero(framed[-1].dt) == min(16, sum(np.count_nonzero(c.dt)
                                                              for c in full))
-        states = []
-        for chunks in (full, framed):
-            state = state0
-            for chunk in chunks:
-                state = filt.propagate(state, chunk, config.noise)
-            states.append(state)
-        for a, b in zip(*(jax.tree.leaves(s) for s in states)):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=1e-18)
+        _assert_same_propagation(filt, state0, full, framed, config.noise, rtol=1e-13)
     (padding,) = imu_chunks(t, gyro, accel, t[3], t[3], capacity=32, trim=True, last_width=16)
     assert len(padding.dt) == 16 and not np.any(padding.dt)
     for a, b in zip(jax.tree.leaves(filt.propagate(state0, padding, config.noise)),
