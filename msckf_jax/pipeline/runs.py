@@ -40,6 +40,21 @@ from msckf_jax.pipeline.online import (
 from msckf_jax.pipeline.planning import frames_by_index, imu_frame_times
 from msckf_jax.pipeline.progress import progress_bar
 
+BLIND_WARNING_S = 1.0  # s without any update (no feature, landmark or zero-velocity update)
+#   after which `execute` warns: a normal run has single frames without one, a lost or blind
+#   filter (black frames, a dead camera, every feature rejected) long runs of them
+
+
+def longest_run(mask) -> tuple[int, int]:
+    """``(i, j)``: the longest run of True in ``mask`` is ``mask[i:j]`` (the first of equal
+    ones; ``(0, 0)`` when none)."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    if len(starts) == 0:
+        return 0, 0
+    k = int(np.argmax(stops - starts))
+    return int(starts[k]), int(stops[k])
+
 
 class Run(NamedTuple):
     """The outcome of a run."""
@@ -87,11 +102,18 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
         finally:
             writer.close()
     r = result.reports
+    blind = longest_run((r.used == 0) & (r.slam_used == 0) & ~r.still.astype(bool))
+    blind_s = float(result.t[blind[1] - 1] - result.t[blind[0]]) if blind[1] > blind[0] else 0.0
+    if blind_s > BLIND_WARNING_S:
+        warn_stderr(f"{source}: the filter fused nothing for {blind_s:.2f} s (frames "
+                    f"{blind[0]}-{blind[1] - 1}, t = {result.t[blind[0]]:.3f}-"
+                    f"{result.t[blind[1] - 1]:.3f} s): its estimate there is the IMU's alone")
     metrics = {
         "frames": len(result.t),
         "wall_time_s": round(result.wall_s, 3),
         "realtime_factor": round(float(result.t[-1] - result.t[0]) / result.wall_s, 2),
         "frames_without_update": int(np.sum((r.used == 0) & (r.slam_used == 0))),
+        "longest_without_update_s": round(blind_s, 3),  # nor a zero-velocity update
         "features_used": int(r.used.sum()),
         "features_gated": int(r.gated.sum()),
         "features_failed_triangulation": int(r.failed.sum()),

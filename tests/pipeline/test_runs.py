@@ -124,6 +124,31 @@ def test_imu_dropouts_in_flight_are_bridged_with_the_motion_unknown(config, tmp_
     assert ate["no gap noise"] > 1.3 * ate["dropouts"]
 
 
+def test_a_run_that_fuses_nothing_for_seconds_says_so(config, tmp_path, capsys):
+    """Built to break the filter silently: a flight whose camera sees nothing for 2 s (frames
+    without a feature from 3 to 5 s) is propagated on the IMU alone there; the run warns,
+    naming the interval, and records its length. The same flight with every frame: single
+    frames without an update at most, no warning."""
+    traj = trajectory.figure_eight(8.0, R_bc=config.camera.R_bc)
+    sim = sequence.simulate(traj, config, seed=0, prior_biases=True, max_features=100)
+    tracks = sequence.track_sequence(sim)
+    frames = frames_by_index(tracks)
+    t = tracks.frame_t - tracks.frame_t[0]
+    blind = (t >= 3.0) & (t < 5.0)
+    nothing = (np.zeros(0, np.int64), np.zeros((0, 2)))
+    longest = {}
+    for name, observe in (("seeing", lambda k, nav: frames[k]),
+                          ("blind", lambda k, nav: nothing if blind[k] else frames[k])):
+        run = execute(config, "flight", tracks.imu(), tracks.frame_t, observe, sim.truth,
+                      "truth", "gt", tmp_path / name, show_progress=False)
+        longest[name] = run.metrics["longest_without_update_s"]
+        err = capsys.readouterr().err
+        assert ("fused nothing" in err) == (name == "blind")
+    assert longest["seeing"] < 0.25  # s: a few frames at most (measured 0.1)
+    assert 1.9 <= longest["blind"] <= 2.5  # the 2 s, and the frames new tracks need after it
+    assert "fused nothing for" in err and "its estimate there is the IMU's alone" in err
+
+
 def _gap_nees(config, sim, traj, t_gap: float, length_s: float) -> float:
     """NEES (attitude, velocity, position: 9 dof) of the filter propagated from the true state
     0.1 s before an IMU gap of ``length_s`` at ``t_gap`` to 0.1 s after it, no update."""
