@@ -5,7 +5,6 @@ import sys
 from pathlib import Path
 
 from msckf_jax.config import default_config_path, load_config
-from msckf_jax.datasets.bags import write_ros1_bag
 from msckf_jax.datasets.euroc import EurocSequence
 from msckf_jax.sim.render import make_scene, write_asl
 from msckf_jax.sim.sequence import room_box, simulate
@@ -65,6 +64,8 @@ def run(args) -> int:
         print(f"simulate: {len(sim.tracks.t)} images, {len(sim.imu.t)} IMU samples "
               f"-> {args.out / 'mav0'}")
         if args.bag:
+            from msckf_jax.datasets.bags import write_ros1_bag  # rosbags: only for --bag
+
             bag = args.out / "sim.bag"
             bag.unlink(missing_ok=True)
             write_ros1_bag(bag, EurocSequence(args.out), config.topics)

@@ -20,7 +20,6 @@ import yaml
 
 from msckf_jax.config import Config, default_config_path, load_config
 from msckf_jax.core.geometry import quat_to_rot
-from msckf_jax.datasets.bags import BagSequence
 from msckf_jax.datasets.euroc import EurocSequence
 from msckf_jax.datasets.groundtruth import GroundTruth, load_groundtruth, poses
 from msckf_jax.datasets.sequence import ImuSamples, Sequence, check_imu
@@ -102,7 +101,8 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
         finally:
             writer.close()
     r = result.reports
-    blind = longest_run((r.used == 0) & (r.slam_used == 0) & ~r.still.astype(bool))
+    no_update = (r.used == 0) & (r.slam_used == 0)
+    blind = longest_run(no_update & ~r.still.astype(bool))
     blind_s = float(result.t[blind[1] - 1] - result.t[blind[0]]) if blind[1] > blind[0] else 0.0
     if blind_s > BLIND_WARNING_S:
         warn_stderr(f"{source}: the filter fused nothing for {blind_s:.2f} s (frames "
@@ -112,7 +112,7 @@ def execute(config: Config, source: str, imu: ImuSamples, frame_t, observe, gt, 
         "frames": len(result.t),
         "wall_time_s": round(result.wall_s, 3),
         "realtime_factor": round(float(result.t[-1] - result.t[0]) / result.wall_s, 2),
-        "frames_without_update": int(np.sum((r.used == 0) & (r.slam_used == 0))),
+        "frames_without_update": int(np.sum(no_update)),
         "longest_without_update_s": round(blind_s, 3),  # nor a zero-velocity update
         "features_used": int(r.used.sum()),
         "features_gated": int(r.gated.sum()),
@@ -184,6 +184,8 @@ def open_sequence(path, config: Config) -> Sequence:
     """An EuRoC ASL folder, a ROS1 ``.bag`` file or a ROS2 bag folder."""
     path = Path(path)
     if path.is_file() or (path / "metadata.yaml").is_file():
+        from msckf_jax.datasets.bags import BagSequence  # rosbags: 0.2 s to import, bags only
+
         return BagSequence(path, config.topics)
     return EurocSequence(path)
 
