@@ -170,6 +170,11 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         return frame_chunks(imu, t0, max(t1, t0), fcfg.max_imu_per_frame, trim=True,
                             max_gap_s=config.imu.max_gap_s, last_width=last_width)
 
+    def propagated(state, chunk_list):
+        for chunk in chunk_list:
+            state = step(state, chunk, noise)
+        return state
+
     def dispatch(state, plans, t0, t1, features):
         """The frame at ``t1`` propagated from ``t0`` (at the start: not at all) and updated,
         in one program (the intervals a frame chunk does not hold, before it, in programs of
@@ -177,9 +182,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         (not waited for)."""
         plan, stats = plans.plan(*features, imu_window(imu, t1, fcfg.zupt_window_s))
         *leading, last = chunks(t0, t1, width)
-        for chunk in leading:
-            state = step(state, chunk, noise)
-        state, outputs, report = frame(state, last, plan, noise)
+        state, outputs, report = frame(propagated(state, leading), last, plan, noise)
         return state, (outputs, report, stats)
 
     def settle(pending):
@@ -223,9 +226,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
                 warn(f"IMU gap of {t_end - t_gap:.3f} s after t = {t_gap:.3f} s, over "
                      f"imu.max_bridge_s = {config.imu.max_bridge_s} s: the filter restarts "
                      "after it")
-                for chunk in chunks(t_now, t_gap):
-                    state = step(state, chunk, noise)
-                nav = jax.device_get(state.nav)
+                nav = jax.device_get(propagated(state, chunks(t_now, t_gap)).nav)
                 state = init(nav._replace(t=t_end), noise, state.calib, gyro_at(imu, t_end))
                 plans, log.gated_streak = planner_for(config), 0
                 t_now, log.restarts = t_end, log.restarts + 1

@@ -43,8 +43,6 @@ def truth_at(traj: Trajectory, imu: ImuData, t) -> GroundTruth:
     )
 
 
-
-
 def room_box(traj: Trajectory, margin_m=3.0) -> tuple[np.ndarray, np.ndarray]:
     """Corners ``lo_n``, ``hi_n`` (m) of a room around the trajectory: walls ``margin_m`` from
     it, the floor at z = 0 or 0.5 m below it, the ceiling 1.5 m above it."""
