@@ -61,7 +61,7 @@ prior sigmas are not tuned, so with the clock offset estimated, the default, the
 moves the loss a little, 3 % at 7x on 4 s of the real tracks). `tune` searches that factor
 on the loss of the filter as configured, before Adam and around its result. `tune_tracks`
 tunes on feature-track files cut into segments, with a train / held-out split. The helpers
-at the end (`prepared`, `replay_ate`, `scaled`, `log_distance`) serve ``msckf-jax
+at the end (`cut`, `prepared`, `replay_ate`, `scaled`, `log_distance`) serve ``msckf-jax
 tune-study`` and notebook 03.
 """
 
@@ -247,7 +247,7 @@ class TuneResult(NamedTuple):
 
 
 def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RATE, names=None,
-         progress=False, search=None) -> TuneResult:
+         progress=False, search=None, prepare=None) -> TuneResult:
     """Minimize ``loss(noise, data)`` averaged over ``data`` (one `LossData`, or a list of
     them of one frame count) with Adam on the logs of the parameters in ``names`` (default:
     all), cosine-decayed learning rate (per step, in log units, to a tenth). Non-finite losses
@@ -263,14 +263,24 @@ def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RA
     loss is returned. (A start no common factor mends, the IMU values 10x and the pixel noise
     0.1x, was not recovered with or without it: the search found a factor that gates every
     feature, which scores well on short segments from a ground-truth start.)
+
+    ``prepare``: ``noise -> data`` (of the shapes of ``data``), the sequences prepared again
+    for the noise the search found, before Adam. The host plans each frame's still-frame
+    candidates from the noise (`planning.planner_for`), so without it the support of the
+    zero-velocity terms is the starting noise's: measured on the real tracks, 36 candidates
+    in the first 10 s from every value 0.1x, 94 at the datasheet's and 95 from 10x, and the
+    two starts, equal after the search, tuned over different losses.
     Compiled once per (loss, names, data shapes)."""
-    batch = batch_data([data] if isinstance(data, LossData) else list(data))
+    batch = batch_data(_as_list(data))
     names = NoiseParams._fields if names is None else tuple(names)
     common = tuple(n for n in names if n in NOISE_AND_SIGMA)
     factors, adam_kept = (1.0, 1.0), True
     if search is not None:
         start_value, factor0, noise0 = common_factor(search, batch, noise0, common,
                                                      SEARCH_FACTORS)
+        if prepare is not None:
+            batch = batch_data(_as_list(prepare(noise0)))
+            start_value = float(_batch_value(search)(noise0, batch))
     value_and_grad = _value_and_grad(loss, tuple(n in names for n in NoiseParams._fields))
     schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=0.1)
     opt = optax.adam(schedule)
@@ -300,6 +310,10 @@ def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RA
     return TuneResult(noise, np.asarray(losses), best[0], factors, adam_kept)
 
 
+def _as_list(data) -> list[LossData]:
+    return [data] if isinstance(data, LossData) else list(data)
+
+
 class Split(NamedTuple):
     """One sequence prepared for tuning or evaluation, with its ground truth."""
 
@@ -327,13 +341,12 @@ def mean_ate(noise, splits: list[Split], config: Config) -> float:
     return float(np.mean([replay_ate(noise, split, config) for split in splits]))
 
 
-def segments(tracks: TrackSequence, gt: GroundTruth, config: Config, frames: int) -> list[Split]:
+def cut(tracks: TrackSequence, frames: int) -> list[TrackSequence]:
     """``tracks`` cut into consecutive segments of ``frames`` frames (the rest dropped; all of
-    them as one when shorter), each `prepared` from the ground truth at its first frame."""
+    them as one when shorter)."""
     t = tracks.frame_t
     n = min(frames, len(t))
-    return [prepared(slice_tracks(tracks, t[k], t[k + n - 1]), gt, config)
-            for k in range(0, len(t) - n + 1, n)]
+    return [slice_tracks(tracks, t[k], t[k + n - 1]) for k in range(0, len(t) - n + 1, n)]
 
 
 class TunedConfig(NamedTuple):
@@ -371,32 +384,44 @@ def tune_tracks(tracks_paths, loss_kind: str, gt_paths=(), config_path=None, ste
             raise InputError("several track files need their ground truth (--gt), to start "
                              "each segment")
         imu = tracks[0].imu()
-        nav0 = start_state("static", imu, float(imu_frame_times(tracks[0].frame_t, config)[0]),
-                           None, None, config).nav
-        data = loss_data(prepare(tracks[0], config, nav0), nav0)
-        result = tune(loss, data, config.noise, steps, learning_rate, progress=progress,
-                      search=search)
+        t0 = float(imu_frame_times(tracks[0].frame_t, config)[0])
+
+        def static_start(noise):
+            noisy = dataclasses.replace(config, noise=noise)
+            nav0 = start_state("static", imu, t0, None, None, noisy).nav
+            return loss_data(prepare(tracks[0], noisy, nav0), nav0)
+
+        result = tune(loss, static_start(config.noise), config.noise, steps, learning_rate,
+                      progress=progress, search=search, prepare=static_start)
         return TunedConfig(dataclasses.replace(config, noise=result.noise), result, None, (1, 0))
     rate = 1.0 / float(np.median(np.diff(tracks[0].frame_t)))
     frames = len(tracks[0].frame_t) if segment_s <= 0 else max(int(round(segment_s * rate)), 2)
-    train, test = [], []
+    train, test = [], []  # (segment, its ground truth)
     for path, seq, gt_path in zip(tracks_paths, tracks, gt_paths):
-        cut = segments(seq, load_groundtruth(gt_path), config, frames)
-        if len(cut) <= held_out:
-            raise InputError(f"{path}: {len(cut)} segment(s) of {frames} frames, none left to "
-                             f"tune on after holding out {held_out}; shorten --segment-s or "
+        gt, pieces = load_groundtruth(gt_path), cut(seq, frames)
+        if len(pieces) <= held_out:
+            raise InputError(f"{path}: {len(pieces)} segment(s) of {frames} frames, none left "
+                             f"to tune on after holding out {held_out}; shorten --segment-s or "
                              "lower --held-out")
-        train += cut[:len(cut) - held_out]
-        test += cut[len(cut) - held_out:]
-    result = tune(loss, [s.data for s in train], config.noise, steps, learning_rate,
-                  progress=progress, search=search)
-    ate = {"train_before": mean_ate(config.noise, train, config),
-           "train_after": mean_ate(result.noise, train, config)}
+        train += [(piece, gt) for piece in pieces[:len(pieces) - held_out]]
+        test += [(piece, gt) for piece in pieces[len(pieces) - held_out:]]
+
+    def splits(pieces, noise):
+        noisy = dataclasses.replace(config, noise=noise)
+        return [prepared(piece, gt, noisy) for piece, gt in pieces]
+
+    before = splits(train, config.noise)
+    result = tune(loss, [s.data for s in before], config.noise, steps, learning_rate,
+                  progress=progress, search=search,
+                  prepare=lambda noise: [s.data for s in splits(train, noise)])
+    tuned = dataclasses.replace(config, noise=result.noise)
+    # each configuration replayed as `run` would: its sequences prepared with its own noise
+    ate = {"train_before": mean_ate(config.noise, before, config),
+           "train_after": mean_ate(result.noise, splits(train, result.noise), tuned)}
     if test:
-        ate |= {"held_out_before": mean_ate(config.noise, test, config),
-                "held_out_after": mean_ate(result.noise, test, config)}
-    return TunedConfig(dataclasses.replace(config, noise=result.noise), result, ate,
-                       (len(train), len(test)))
+        ate |= {"held_out_before": mean_ate(config.noise, splits(test, config.noise), config),
+                "held_out_after": mean_ate(result.noise, splits(test, result.noise), tuned)}
+    return TunedConfig(tuned, result, ate, (len(train), len(test)))
 
 
 def scaled(noise: NoiseParams, names, factor: float) -> NoiseParams:

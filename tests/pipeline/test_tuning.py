@@ -1,5 +1,6 @@
 """Gradients of the tuning losses against finite differences, and a short tuning run."""
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -128,6 +129,38 @@ def test_common_factor_is_searched_on_the_filter_as_configured(real_part, config
           f"(datasheet {datasheet:.4g})")
     assert value(start)[0] > 5 * datasheet
     assert factor > 1 and best <= 1.1 * datasheet
+
+
+def test_tune_plans_the_still_frames_again_for_the_noise_it_searched(v101_tracks,
+                                                                      v101_groundtruth, config):
+    """The host plans the still-frame candidates (the zero-velocity terms of the NLL) from the
+    noise: on the real 4 s part, fewer from every value 0.1x than from the datasheet's. With
+    ``prepare``, `tune` replans them for the noise its factor search found, so its first
+    loss is that noise's on its own support, not on the start's."""
+    t0 = float(v101_tracks.frame_t[0]) + 2.5
+    part = slice_tracks(v101_tracks, t0, t0 + 4.0)
+
+    def prepare_at(noise):
+        return tuning.prepared(part, v101_groundtruth,
+                               dataclasses.replace(config, noise=noise)).data
+
+    small = tuning.scaled(config.noise, NOISE_AND_SIGMA, 0.1)
+    still = {name: int(np.sum(prepare_at(noise).padded.plan.still))
+             for name, noise in (("0.1x", small), ("datasheet", config.noise))}
+    assert still["0.1x"] < still["datasheet"], still
+    loss = tuning.loss_function("nll", config)
+    search = tuning.loss_function("nll", config, as_configured=True)
+    result = tuning.tune(loss, prepare_at(small), small, steps=1, search=search,
+                         prepare=prepare_at)
+    searched = tuning.scaled(small, NOISE_AND_SIGMA, result.factors[0])
+    value = tuning._value_and_grad(loss, FREE)  # the program `tune` runs
+    on_own, on_start = (float(value(log_noise(searched), tuning.batch_data([d]))[0])
+                        for d in (prepare_at(searched), prepare_at(small)))
+    print(f"\nstill candidates {still}; searched x{result.factors[0]:.3g}: first loss "
+          f"{result.losses[0]:.6g}, on its own support {on_own:.6g}, on the start's "
+          f"{on_start:.6g}")
+    assert result.losses[0] == pytest.approx(on_own, rel=1e-9)
+    assert abs(on_own - on_start) > 1e-3 * abs(on_own)
 
 
 def test_nll_counts_gated_features(real_part, losses, config):
