@@ -9,7 +9,9 @@ propagation, triangulation, projection and update:
 * self-supervised, `nll_loss`: negative log-likelihood per frame (nats) of the innovations
   over a support that no gate decides (the same features whatever the parameters, so losses
   compare across steps): every triangulated MSCKF feature (its projected innovation, each
-  track once), the zero-velocity pseudo-measurement of every frame the host found still;
+  track once), the zero-velocity pseudo-measurement of every frame the host found still
+  (a test that uses the noise: `tune` plans them again for the noise its factor search
+  found, so that every start tunes over the same support);
   each ``0.5 (huber_cost(NIS) + log det S + dof log 2 pi)`` (`msckf_jax.core.update`), so a
   gated outlier costs in proportion to its norm and still has a gradient. Not the
   landmarks' frame-by-frame re-observations: a KLT track's error is not white over time, and
