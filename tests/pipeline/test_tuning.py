@@ -29,12 +29,17 @@ FREE = (True,) * len(NoiseParams._fields)  # every leaf tuned
 
 
 @pytest.fixture(scope="module")
-def real_part(v101_tracks, v101_groundtruth, config):
-    """4 s of real tracks from 2.5 s in (still frames, then take-off), with ground truth."""
+def real_part_tracks(v101_tracks):
+    """4 s of real tracks from 2.5 s in (still frames, then take-off)."""
     t0 = float(v101_tracks.frame_t[0]) + 2.5
-    part = slice_tracks(v101_tracks, t0, t0 + 4.0)
-    nav0 = nav_state_at(v101_groundtruth, float(part.frame_t[0]))
-    return tuning.loss_data(prepare(part, config, nav0), nav0, v101_groundtruth)
+    return slice_tracks(v101_tracks, t0, t0 + 4.0)
+
+
+@pytest.fixture(scope="module")
+def real_part(real_part_tracks, v101_groundtruth, config):
+    """`real_part_tracks` prepared from the ground truth, with it."""
+    nav0 = nav_state_at(v101_groundtruth, float(real_part_tracks.frame_t[0]))
+    return tuning.loss_data(prepare(real_part_tracks, config, nav0), nav0, v101_groundtruth)
 
 
 @pytest.fixture(scope="module")
@@ -131,17 +136,14 @@ def test_common_factor_is_searched_on_the_filter_as_configured(real_part, config
     assert factor > 1 and best <= 1.1 * datasheet
 
 
-def test_tune_plans_the_still_frames_again_for_the_noise_it_searched(v101_tracks,
+def test_tune_plans_the_still_frames_again_for_the_noise_it_searched(real_part_tracks,
                                                                       v101_groundtruth, config):
     """The host plans the still-frame candidates (the zero-velocity terms of the NLL) from the
     noise: on the real 4 s part, fewer from every value 0.1x than from the datasheet's. With
     ``prepare``, `tune` replans them for the noise its factor search found, so its first
     loss is that noise's on its own support, not on the start's."""
-    t0 = float(v101_tracks.frame_t[0]) + 2.5
-    part = slice_tracks(v101_tracks, t0, t0 + 4.0)
-
     def prepare_at(noise):
-        return tuning.prepared(part, v101_groundtruth,
+        return tuning.prepared(real_part_tracks, v101_groundtruth,
                                dataclasses.replace(config, noise=noise)).data
 
     small = tuning.scaled(config.noise, NOISE_AND_SIGMA, 0.1)
