@@ -15,6 +15,10 @@ from msckf_jax.pipeline.evaluation import align_se3, associate
 
 FIG_SIZE_IN = (12.0, 8.0)  # inches
 DPI = 100  # so the PNG is 1200 x 800 pixels
+# fixed margins (fractions of the figure): matplotlib's constrained layout measured every tick
+# label, 0.2 s of a 60 s run's 0.49 s figure
+MARGINS = {"left": 0.06, "right": 0.985, "bottom": 0.065, "top": 0.955, "wspace": 0.25,
+           "hspace": 0.33}
 AXES = "xyz"
 
 
@@ -75,11 +79,11 @@ def plot_run(path, t, p_n, P_pos=None, gt: GroundTruth | None = None) -> Path:
     t_rel = t - t[0]
     on = gt_in_estimate_frame(t, p_n, gt) if gt is not None else None
     sigma = None if P_pos is None else np.sqrt(np.diagonal(np.asarray(P_pos), axis1=1, axis2=2))
-    fig = _figure(figsize=FIG_SIZE_IN, dpi=DPI, layout="constrained")
+    fig = _figure(figsize=FIG_SIZE_IN, dpi=DPI)
     rows = [["top", "height", "height"]]
     if on is not None or sigma is not None:
         rows.append(list(AXES))
-    ax = fig.subplot_mosaic(rows)
+    ax = fig.subplot_mosaic(rows, gridspec_kw=MARGINS)
     if on is None:
         _paths(ax["top"], ax["height"], t_rel, p_n)
     else:
