@@ -1,6 +1,7 @@
 """The ``msckf-jax`` command: one module per command, and the figures (`plots`)."""
 
 import argparse
+import os
 import sys
 
 from msckf_jax import __version__
@@ -44,5 +45,17 @@ def main(argv=None) -> int:
     return args.func(args)
 
 
+def entry() -> None:
+    """The ``msckf-jax`` console script (and ``python -m msckf_jax``): `main`, then the process
+    ends without the interpreter's teardown, once the output streams are flushed. Every
+    command has closed its files and joined its threads by then; the teardown (of JAX and
+    its extensions, mostly) took 0.9 s of a ``run`` after its last line. (Callers in Python
+    use `main`.)"""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -2,6 +2,9 @@
 by a known rigid transform and known noise."""
 
 import argparse
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -50,6 +53,24 @@ def _png_size(path) -> tuple[int, int]:
     head = path.read_bytes()[:24]
     assert head[:8] == b"\x89PNG\r\n\x1a\n"
     return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def test_the_console_command_flushes_its_output_and_keeps_its_exit_code(gt, tmp_path):
+    """``python -m msckf_jax`` (the ``msckf-jax`` script's `entry`) ends the process without the
+    interpreter's teardown: what the command printed still arrives (stdout is a pipe here, so
+    it is buffered until the flush), with the command's exit code, 0 or 2."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    est = moved(gt, [0.0, 0.0, 1.0], [1.0, 2.0, 0.0], noise_m=0.02)
+    write_tum(tmp_path / "trajectory.txt", est.t, est.p_n, est.q_nb)
+
+    def command(*argv):
+        return subprocess.run([sys.executable, "-m", "msckf_jax", "eval", *map(str, argv)],
+                              capture_output=True, text=True, timeout=300, env=env)
+
+    done = command(tmp_path / "trajectory.txt", GT_FILE)
+    assert done.returncode == 0 and "SE(3) aligned" in done.stdout and "RPE" in done.stdout
+    failed = command(tmp_path / "missing.txt", GT_FILE)
+    assert failed.returncode == 2 and "missing.txt" in failed.stderr
 
 
 def test_plot_run_writes_a_png(gt, tmp_path):
