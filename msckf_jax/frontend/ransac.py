@@ -5,13 +5,24 @@ With the rotation ``R_cp`` known (from the gyro), the epipolar constraint of a m
 ``t . ((R_cp f_p) x f_c) = 0``, so two matches give a hypothesis ``t = n_1 x n_2``. A match's
 error is the distance (normalized units) of ``f_c`` from its epipolar line ``t x R_cp f_p``.
 When the median rotation-compensated displacement is under the threshold, the motion is taken
-as rotation only (translation unobservable) and each match is judged by its displacement from
-the median displacement (which absorbs a small error of ``R_cp`` as a uniform image shift).
+as mostly rotation (the translation's direction is not determined by the matches that barely
+move, which every hypothesis explains) and each match is judged by its displacement from the
+median displacement (which absorbs a small error of ``R_cp`` as a uniform image shift). The
+matches that fail that test are then tested for parallax: near points of a slowly translating
+camera move by more than the threshold while the median moves less, and they lie on the
+epipolar lines of one translation. Two-point RANSAC on those matches alone (their shift
+removed) keeps them when one translation explains at least half of them and at least
+`MIN_PARALLAX_SUPPORT`; outliers rarely agree on a translation (two of them always define
+one, hence the minimum). Without this test, on a rendered 40 s flight (V1_01's path), 46 % of
+the new features were rejected at their first frame (against 0.4 % of the older ones), with a
+true tracking error of 0.07 px (median).
 """
 
 import numpy as np
 
 from msckf_jax.frontend.prediction import homogeneous, predict_normalized
+
+MIN_PARALLAX_SUPPORT = 8  # matches on one translation's epipolar lines, beyond the median's
 
 
 def epipolar_distance(t_c: np.ndarray, f_r: np.ndarray, f_c: np.ndarray) -> np.ndarray:
@@ -38,12 +49,26 @@ def two_point_ransac(
     n = len(xy_p)
     if n < 3:
         return np.ones(n, dtype=bool)
-    if np.median(np.linalg.norm(displacement, axis=1)) < threshold:
-        shift = np.median(displacement, axis=0)
-        return np.linalg.norm(displacement - shift, axis=1) < threshold
+    rng = np.random.default_rng(seed)
+    if np.median(np.linalg.norm(displacement, axis=1)) >= threshold:
+        return _on_epipolar_lines(xy_r, xy_c, threshold, iterations, rng)
+    shift = np.median(displacement, axis=0)
+    inliers = np.linalg.norm(displacement - shift, axis=1) < threshold
+    rest = np.flatnonzero(~inliers)
+    if len(rest) >= MIN_PARALLAX_SUPPORT:
+        on_line = _on_epipolar_lines(xy_r[rest], xy_c[rest] - shift, threshold, iterations, rng)
+        if np.count_nonzero(on_line) >= max(MIN_PARALLAX_SUPPORT, 0.5 * len(rest)):
+            inliers[rest[on_line]] = True
+    return inliers
+
+
+def _on_epipolar_lines(xy_r, xy_c, threshold, iterations, rng) -> np.ndarray:
+    """Inlier mask of the matches ``xy_r -> xy_c`` (rotation-compensated, N >= 2) on the
+    epipolar lines of the translation that explains most of them (two-point hypotheses, the
+    best refined on its inliers)."""
+    n = len(xy_r)
     f_r, f_c = homogeneous(xy_r), homogeneous(xy_c)
     normals = np.cross(f_r, f_c)
-    rng = np.random.default_rng(seed)
     first = rng.integers(n, size=iterations)
     second = (first + rng.integers(1, n, size=iterations)) % n
     t_c = np.cross(normals[first], normals[second])

@@ -162,6 +162,39 @@ def test_two_point_ransac_with_translation(first):
         assert recall_off_line >= 0.95 and precision >= 0.95
 
 
+def test_two_point_ransac_keeps_near_points_of_a_slow_translation(first):
+    """Real feature bearings, most on far walls (20-30 m) and a third on a near one (0.8-1.2 m),
+    seen from a camera that translates 2 cm with a gyro error of 0.2 px: the median point
+    moves less than the threshold, the near ones several thresholds more. They lie on their
+    epipolar lines and are kept; outliers off their lines are flagged (a near point's outlier
+    along its line cannot be seen)."""
+    xy_p = first[1].xy_n
+    n = len(xy_p)
+    rng = np.random.default_rng(2)
+    R_cp, p_cp = cv2.Rodrigues(np.array([0.004, -0.006, 0.002]))[0], np.array([0.02, 0.005, 0.01])
+    R_gyro = cv2.Rodrigues(np.array([0.0, 0.2 / FOCAL_PX, 0.0]))[0] @ R_cp
+    threshold = CONFIG.ransac_threshold_px / FOCAL_PX
+    for trial in range(5):
+        near = rng.random(n) < 1 / 3
+        depth = np.where(near, rng.uniform(0.8, 1.2, n), rng.uniform(20.0, 30.0, n))
+        xy_c, _ = predict_normalized(xy_p, R_cp, p_cp, depth)
+        truth, offset = _outliers(rng, n, fraction=0.1)
+        xy_c = xy_c + rng.normal(0.0, 0.3 / FOCAL_PX, (n, 2)) + offset
+        moved = np.linalg.norm(xy_c - predict_normalized(xy_p, R_gyro)[0], axis=1)
+        assert np.median(moved) < threshold  # the case: the median barely moves
+        assert np.median(moved[near & ~truth]) > 3 * threshold  # but the near points do
+        kept = two_point_ransac(xy_p, xy_c, R_gyro, threshold, 64, seed=trial)
+        xy_r = predict_normalized(xy_p, R_cp)[0]
+        off_line = epipolar_distance(p_cp[None], homogeneous(xy_r), homogeneous(xy_c))[0]
+        off_line = off_line > 2 * threshold
+        near_kept = np.mean(kept[near & ~truth])
+        recall, precision = _recall_precision(~kept, truth & off_line)[0], _recall_precision(
+            ~kept, truth)[1]
+        print(f"slow translation, near points kept {near_kept:.3f}, outliers off their line "
+              f"flagged {recall:.3f}, precision {precision:.3f}")
+        assert near_kept >= 0.95 and recall >= 0.95 and precision >= 0.95
+
+
 def test_gyro_rotation_integrates_a_constant_rate_and_removes_the_bias():
     t_s = np.arange(0.0, 0.1001, 0.005)
     w_b, bias_b = np.array([0.3, -0.5, 1.2]), np.array([0.01, 0.02, -0.03])

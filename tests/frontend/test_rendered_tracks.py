@@ -1,0 +1,73 @@
+"""The KLT frontend on rendered images of a real flight, against the scene's truth: each track's
+point is where its first observation's ray meets the room, and its later observations are
+held against that point's projection."""
+
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+
+from msckf_jax.config import default_config_path, load_config
+from msckf_jax.core.camera import camera_from_config
+from msckf_jax.datasets import DEMO_GT
+from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
+from msckf_jax.sim.features import camera_poses
+from msckf_jax.sim.render import make_scene, pixel_rays, ray_hits, render_frame
+from msckf_jax.sim.sequence import room_box
+from msckf_jax.sim.trajectory import evaluate, trajectory_from_file
+
+CAMERA_CONFIG = load_config(default_config_path()).camera
+FOCAL_PX = float(np.mean(CAMERA_CONFIG.intrinsics[:2]))
+
+
+class Tracked(NamedTuple):
+    """A tracker's run over rendered frames."""
+
+    errors: np.ndarray  # (M,) px, each observation's distance from its point's projection
+    ages: np.ndarray  # (M,) frames its track had been seen, this one included
+    first_step: np.ndarray  # (K,) bool, each new feature still tracked one frame later
+
+
+def track_rendered(config: TrackerConfig, t_offset_s: float, frames: int) -> Tracked:
+    """``frames`` frames (20 Hz) of the shipped V1_01 ground truth's flight from ``t_offset_s``
+    (s), rendered in a textured room and tracked with the true rotation as the prediction."""
+    traj = trajectory_from_file(DEMO_GT, t_offset_s=t_offset_s, duration_s=0.05 * frames + 1)
+    scene = make_scene(0, *room_box(traj))
+    s = evaluate(traj, 0.05 * np.arange(frames))
+    R_nc, p_nc = camera_poses(s.R_nb, s.p_n, CAMERA_CONFIG)
+    rays = pixel_rays(CAMERA_CONFIG)
+    cam = camera_from_config(CAMERA_CONFIG)
+    points, errors, ages, first_step = {}, [], [], []
+    state = None
+    for k in range(frames):
+        image = render_frame(scene, R_nc[k], p_nc[k], rays, rng=k)
+        if state is None:
+            state, out = initial_state(config, cam, image)
+        else:
+            new = state.ids[state.ages == 1]
+            state, out = track_frame(config, cam, state, image, R_nc[k].T @ R_nc[k - 1])
+            first_step.extend(np.isin(new, out.ids))
+        for i, xy, age in zip(out.ids, out.xy_n, out.ages):
+            if i not in points:  # where the first observation's ray meets the room
+                ray = np.array([[[xy[0], xy[1], 1.0]]])
+                points[i] = ray_hits(scene, R_nc[k], p_nc[k], ray)[0][0, 0]
+            p_c = R_nc[k].T @ (points[i] - p_nc[k])
+            errors.append(FOCAL_PX * np.linalg.norm(xy - p_c[:2] / p_c[2]))
+            ages.append(age)
+    return Tracked(np.array(errors), np.array(ages), np.array(first_step))
+
+
+@pytest.fixture(scope="module")
+def tracked():
+    """40 frames (2 s) of V1_01's flight from 8 s into the shipped ground truth (0.3 m/s)."""
+    return track_rendered(TrackerConfig(), 8.0, 40)
+
+
+def test_new_features_survive_their_first_step(tracked):
+    """With the two-point RANSAC that judged every match by the median's motion when the median
+    moved under the threshold (rejecting the near points of a slowly translating camera), 53 %
+    of the new features survived their first step here; now 90 % (the rest lost by KLT or by
+    the pruning)."""
+    survived = np.mean(tracked.first_step)
+    print(f"new features surviving their first step: {survived:.3f} of {len(tracked.first_step)}")
+    assert survived > 0.8
