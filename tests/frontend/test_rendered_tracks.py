@@ -11,7 +11,7 @@ from msckf_jax.config import default_config_path, load_config
 from msckf_jax.core.camera import camera_from_config
 from msckf_jax.datasets import DEMO_GT
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
-from msckf_jax.sim.features import camera_poses
+from msckf_jax.sim.features import camera_poses, project
 from msckf_jax.sim.render import make_scene, pixel_rays, ray_hits, render_frame
 from msckf_jax.sim.sequence import room_box
 from msckf_jax.sim.trajectory import evaluate, trajectory_from_file
@@ -37,7 +37,7 @@ def track_rendered(config: TrackerConfig, t_offset_s: float, frames: int) -> Tra
     R_nc, p_nc = camera_poses(s.R_nb, s.p_n, CAMERA_CONFIG)
     rays = pixel_rays(CAMERA_CONFIG)
     cam = camera_from_config(CAMERA_CONFIG)
-    points, errors, ages, first_step = {}, [], [], []
+    points, errors, ages, first_step = {}, [], [], []  # points: track id -> p_n (m)
     state = None
     for k in range(frames):
         image = render_frame(scene, R_nc[k], p_nc[k], rays, rng=k)
@@ -47,14 +47,13 @@ def track_rendered(config: TrackerConfig, t_offset_s: float, frames: int) -> Tra
             new = state.ids[state.ages == 1]
             state, out = track_frame(config, cam, state, image, R_nc[k].T @ R_nc[k - 1])
             first_step.extend(np.isin(new, out.ids))
-        for i, xy, age in zip(out.ids, out.xy_n, out.ages):
-            if i not in points:  # where the first observation's ray meets the room
-                ray = np.array([[[xy[0], xy[1], 1.0]]])
-                points[i] = ray_hits(scene, R_nc[k], p_nc[k], ray)[0][0, 0]
-            p_c = R_nc[k].T @ (points[i] - p_nc[k])
-            errors.append(FOCAL_PX * np.linalg.norm(xy - p_c[:2] / p_c[2]))
-            ages.append(age)
-    return Tracked(np.array(errors), np.array(ages), np.array(first_step))
+        born = out.ages == 1  # where their first observations' rays meet the room
+        rays_c = np.column_stack([out.xy_n[born], np.ones(np.count_nonzero(born))])
+        points.update(zip(out.ids[born], ray_hits(scene, R_nc[k], p_nc[k], rays_c[None])[0][0]))
+        xy_true, _ = project(R_nc[k], p_nc[k], np.array([points[i] for i in out.ids]))
+        errors.append(FOCAL_PX * np.linalg.norm(out.xy_n - xy_true, axis=1))
+        ages.append(out.ages)
+    return Tracked(np.concatenate(errors), np.concatenate(ages), np.array(first_step))
 
 
 @pytest.fixture(scope="module")

@@ -118,6 +118,13 @@ def _outliers(rng, n, fraction=0.2):
     return flags, flags[:, None] * offset
 
 
+def _off_their_lines(xy_p, xy_c, R_cp, p_cp, threshold):
+    """Whether each match lies over two thresholds off its true epipolar line (the outliers an
+    epipolar test can see)."""
+    xy_r = predict_normalized(xy_p, R_cp)[0]
+    return epipolar_distance(p_cp[None], homogeneous(xy_r), homogeneous(xy_c))[0] > 2 * threshold
+
+
 def _recall_precision(flagged, truth):
     hits = np.count_nonzero(flagged & truth)
     return hits / np.count_nonzero(truth), hits / max(np.count_nonzero(flagged), 1)
@@ -152,9 +159,7 @@ def test_two_point_ransac_with_translation(first):
         truth, offset = _outliers(rng, n)
         xy_c = xy_c + rng.normal(0.0, 0.3 / FOCAL_PX, (n, 2)) + offset
         flagged = ~two_point_ransac(xy_p, xy_c, R_cp, threshold, 64, seed=trial)
-        xy_r = predict_normalized(xy_p, R_cp)[0]
-        off_line = epipolar_distance(p_cp[None], homogeneous(xy_r), homogeneous(xy_c))[0]
-        off_line = off_line > 2 * threshold
+        off_line = _off_their_lines(xy_p, xy_c, R_cp, p_cp, threshold)
         recall_off_line = _recall_precision(flagged, truth & off_line)[0]
         recall, precision = _recall_precision(flagged, truth)
         print(f"translation, 20% outliers: recall {recall:.3f} ({recall_off_line:.3f} of those "
@@ -184,9 +189,7 @@ def test_two_point_ransac_keeps_near_points_of_a_slow_translation(first):
         assert np.median(moved) < threshold  # the case: the median barely moves
         assert np.median(moved[near & ~truth]) > 3 * threshold  # but the near points do
         kept = two_point_ransac(xy_p, xy_c, R_gyro, threshold, 64, seed=trial)
-        xy_r = predict_normalized(xy_p, R_cp)[0]
-        off_line = epipolar_distance(p_cp[None], homogeneous(xy_r), homogeneous(xy_c))[0]
-        off_line = off_line > 2 * threshold
+        off_line = _off_their_lines(xy_p, xy_c, R_cp, p_cp, threshold)
         near_kept = np.mean(kept[near & ~truth])
         recall, precision = _recall_precision(~kept, truth & off_line)[0], _recall_precision(
             ~kept, truth)[1]
