@@ -44,7 +44,7 @@ from msckf_jax.pipeline.planning import imu_chunks
 from msckf_jax.pipeline.replay import prepare, replay_batch, replay_program
 from msckf_jax.pipeline.sweep import monte_carlo_on_dask
 
-STAGES = ("pyramid", "track", "ransac", "detect")
+STAGES = ("pyramid", "track", "align", "ransac", "detect")
 
 
 def _timed(fn, repeats):

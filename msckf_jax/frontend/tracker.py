@@ -5,8 +5,10 @@ pyramids inside ``cv2.calcOpticalFlowPyrLK`` (OpenCV's Python binding does not a
 pyramids of ``cv2.buildOpticalFlowPyramid``), and FAST over the whole image (`prepare_image`:
 it needs no tracks, so it can run ahead of them); S3.3 predicted pixels from the
 gyro rotation ``R_cp`` (and translation, with depths); S3.4 pyramidal KLT from the predictions
-with a forward-backward check; S3.5 two-point RANSAC with ``R_cp``; S5 pruning of crowded grid
-cells (oldest, then strongest, tracks kept); S2/S4 FAST on a grid, away from existing tracks.
+with a forward-backward check, then each track aligned against the patch it was born with
+(`alignment`: an affine warp, so the frame-to-frame drift does not accumulate); S3.5
+two-point RANSAC with ``R_cp``; S5 pruning of crowded grid cells (oldest, then strongest,
+tracks kept); S2/S4 FAST on a grid, away from existing tracks.
 `track_frame` is a pure function of the previous `TrackerState`; ids are stable integers.
 """
 
@@ -19,7 +21,8 @@ import cv2
 import numpy as np
 
 from msckf_jax.core.camera import Camera
-from msckf_jax.frontend import features
+from msckf_jax.frontend import alignment, features
+from msckf_jax.frontend.alignment import Templates
 from msckf_jax.frontend.lens import undistort_points
 from msckf_jax.frontend.prediction import predict_pixels
 from msckf_jax.frontend.ransac import two_point_ransac
@@ -43,6 +46,13 @@ class TrackerConfig:
     klt_epsilon_px: float = 0.01  # KLT convergence threshold
     fb_threshold_px: float = 0.5  # forward-backward disagreement allowed
     fb_pyramid_levels: int = 0  # pyramid levels of the backward KLT (it starts at the answer)
+    align_patch_px: int = 15  # template side of the alignment after KLT (0: KLT alone)
+    align_iterations: int = 3  # Gauss-Newton steps of the alignment
+    align_min_correlation: float = 0.8  # below it, KLT's pixel kept and the template renewed
+    align_max_shift_px: float = 2.0  # largest move from KLT's pixel the alignment may make
+    align_converged_px: float = 0.1  # the alignment's last step shorter: converged
+    align_max_deformation: float = 0.3  # warp's singular values outside 1 +- it: new template
+    align_min_texture: float = 0.005  # templates weaker (`alignment.Templates.texture`): KLT alone
     ransac_threshold_px: float = 2.0  # epipolar distance of an inlier (over the mean focal)
     ransac_iterations: int = 64  # two-point hypotheses per frame
     use_clahe: bool = False  # contrast-limited histogram equalization before the pyramid
@@ -60,6 +70,8 @@ class TrackerState(NamedTuple):
     ages: np.ndarray  # (N,) int64, frames each feature has been seen (1 when new)
     response: np.ndarray  # (N,) float32, FAST response at detection
     next_id: int  # id of the next new feature
+    templates: Templates  # (N,) patches the tracks are aligned against (`alignment`)
+    warp: np.ndarray  # (N, 2, 2) float32, each template's affine map into the last image
 
 
 class PreparedImage(NamedTuple):
@@ -159,10 +171,13 @@ def _inside(uv: np.ndarray, resolution: tuple[int, int]) -> np.ndarray:
     return (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
 
 
+_PER_TRACK = ("ids", "uv", "xy_n", "ages", "response", "warp")
+
+
 def _select(state: TrackerState, keep: np.ndarray, **replace) -> TrackerState:
     """State with the per-track arrays restricted to ``keep``."""
-    fields = {name: getattr(state, name)[keep] for name in ("ids", "uv", "xy_n", "ages",
-                                                            "response")}
+    fields = {name: getattr(state, name)[keep] for name in _PER_TRACK}
+    fields["templates"] = Templates(*(a[keep] for a in state.templates))
     return state._replace(**{**fields, **replace})
 
 
@@ -177,6 +192,10 @@ def _track(config, cam, state, image, R_cp, p_cp, depth_p, timings) -> TrackerSt
         uv_guess = predict_pixels(cam, state.uv, state.xy_n, R_cp, p_cp, depth_p)
         uv_new, ok = klt_forward_backward(config, state.image, image, state.uv, uv_guess)
         ok &= _inside(uv_new, cam.resolution)
+    with _stage(timings, "align"):
+        state, uv_new = _align(config, state, image, uv_new, ok)
+        ok &= _inside(uv_new, cam.resolution)
+    with _stage(timings, "track"):
         xy_new = undistort_points(cam, uv_new[ok])
         prev_xy = state.xy_n[ok]
         state = _select(state, ok, uv=uv_new[ok], xy_n=xy_new)
@@ -185,6 +204,54 @@ def _track(config, cam, state, image, R_cp, p_cp, depth_p, timings) -> TrackerSt
         inliers = two_point_ransac(prev_xy, state.xy_n, R_cp, config.ransac_threshold_px / focal,
                                    config.ransac_iterations)
     return _select(state, inliers, ages=state.ages[inliers] + 1)
+
+
+def _align(config: TrackerConfig, state: TrackerState, image, uv_klt, ok):
+    """The tracks ``ok`` moved from KLT's pixels ``uv_klt`` to their templates' patches in
+    ``image`` (`alignment.align`), when the patch correlates with its template, moved at most
+    ``align_max_shift_px`` and converged (``align_converged_px``); elsewhere KLT's pixels are
+    kept and the templates taken anew from ``image``, as they are where the warp has deformed
+    too far. Tracks whose template has
+    too little texture (``align_min_texture``, a straight edge, a blank wall) keep KLT's
+    pixels and their template. Returns the state with the new templates and warps, and the
+    pixels (N, 2)."""
+    if not config.align_patch_px:
+        return state, uv_klt
+    textured = ok & (state.templates.texture > config.align_min_texture)
+    idx = np.flatnonzero(textured)
+    uv, warp, correlation, step = alignment.align(
+        image, Templates(*(a[idx] for a in state.templates)), uv_klt[idx], state.warp[idx],
+        config.align_iterations)
+    good = ((correlation > config.align_min_correlation) & (step < config.align_converged_px)
+            & (np.linalg.norm(uv - uv_klt[idx], axis=1) < config.align_max_shift_px))
+    singular = alignment.singular_values_2x2(warp)
+    kept = np.zeros(len(ok), dtype=bool)
+    kept[idx] = good & (np.abs(singular - 1.0) < config.align_max_deformation).all(axis=1)
+    uv_out, warp_out = uv_klt.copy(), state.warp.copy()
+    uv_out[idx[good]], warp_out[idx[good]] = uv[good], warp[good]
+    renew = np.flatnonzero(textured & ~kept)
+    templates = state.templates
+    if len(renew):
+        fresh = _templates(config, image, uv_out[renew])
+        templates = Templates(*(_replaced(a, renew, b) for a, b in zip(templates, fresh)))
+        warp_out[renew] = np.eye(2, dtype=np.float32)
+    return state._replace(templates=templates, warp=warp_out), uv_out
+
+
+def _templates(config: TrackerConfig, image, uv) -> Templates:
+    """Templates of ``image`` at ``uv`` (N, 2) px; empty ones without alignment."""
+    if config.align_patch_px:
+        return alignment.make_templates(image, uv, config.align_patch_px)
+    n = len(uv)
+    flat = np.zeros((n, 0), np.float32)
+    return Templates(flat, flat, flat, np.zeros((n, 6, 6), np.float32), np.zeros(n, np.float32))
+
+
+def _replaced(array: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """A copy of ``array`` with ``array[rows] = values``."""
+    out = array.copy()
+    out[rows] = values
+    return out
 
 
 def _prune(config: TrackerConfig, cam: Camera, state: TrackerState) -> TrackerState:
@@ -224,6 +291,7 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
     keep = features.keep_best_per_cell(np.zeros(len(uv), dtype=np.int64), room, response)
     uv, response = uv[keep], response[keep]
     n_new = len(uv)
+    fresh = _templates(config, prepared.image, uv)
     return state._replace(
         ids=np.concatenate([state.ids, state.next_id + np.arange(n_new)]),
         uv=np.concatenate([state.uv, uv]),
@@ -231,6 +299,9 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
         ages=np.concatenate([state.ages, np.ones(n_new, dtype=np.int64)]),
         response=np.concatenate([state.response, response]),
         next_id=state.next_id + n_new,
+        templates=Templates(*(np.concatenate([a, b]) for a, b in zip(state.templates, fresh))),
+        warp=np.concatenate([state.warp, np.broadcast_to(np.eye(2, dtype=np.float32),
+                                                         (n_new, 2, 2))]),
     )
 
 
@@ -245,7 +316,9 @@ def initial_state(config: TrackerConfig, cam: Camera, image: np.ndarray | Prepar
     prepared = _prepared(config, image, timings)
     empty = TrackerState(prepared.image, np.zeros(0, dtype=np.int64),
                          np.zeros((0, 2), np.float32), np.zeros((0, 2)),
-                         np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), 0)
+                         np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), 0,
+                         _templates(config, prepared.image, np.zeros((0, 2))),
+                         np.zeros((0, 2, 2), np.float32))
     with _stage(timings, "detect"):
         state = _detect(config, cam, empty, prepared)
     return state, _output(state)
@@ -268,7 +341,7 @@ def track_frame(
     (identity when None, which suits a camera that barely rotates); ``p_cp`` (3,) m:
     previous camera origin in the current camera frame, used with ``depth_p`` (N,) m, the depth
     of each of ``state.ids`` in the previous camera (NaN where unknown). ``timings`` (a dict)
-    accumulates seconds per stage: pyramid, track, ransac, detect.
+    accumulates seconds per stage: pyramid, track, align, ransac, detect.
     """
     R_cp = np.eye(3) if R_cp is None else np.asarray(R_cp, dtype=np.float64)
     prepared = _prepared(config, image, timings)

@@ -75,9 +75,10 @@ def test_new_features_survive_their_first_step(tracked):
 def test_tracks_stay_on_their_points(tracked):
     """KLT drifts from frame to frame; with a 21 px window (the earlier default) the
     observations 10 frames old or more were 0.60 px (median) and 2.53 px (95th percentile)
-    off their points here, with the 15 px window 0.50 and 2.12 px."""
+    off their points here, with the 15 px window 0.50 and 2.12 px; with each track then
+    aligned against the patch it was born with (`alignment`), 0.056 and 0.30 px."""
     old = tracked.errors[tracked.ages >= 10]
     median, p95 = np.median(old), np.percentile(old, 95)
     print(f"observations 10+ frames old: {len(old)}, error median {median:.3f} px, "
           f"95th percentile {p95:.3f} px")
-    assert len(old) > 3000 and median < 0.55 and p95 < 2.3
+    assert len(old) > 3000 and median < 0.1 and p95 < 0.6
