@@ -41,7 +41,7 @@ class TrackerConfig:
     merge_distance_px: float = 3.0  # of two tracks this close, the younger (weaker) is dropped
     border_px: int = 10  # no new features this close to the image border
     pyramid_levels: int = 3  # KLT pyramid levels above the full image
-    window_px: int = 15  # KLT window side (OpenVINS: 15)
+    window_px: int = 11  # KLT window side (OpenVINS: 15); the alignment refines its pixel
     klt_iterations: int = 30  # KLT iterations per level
     klt_epsilon_px: float = 0.01  # KLT convergence threshold
     fb_threshold_px: float = 0.5  # forward-backward disagreement allowed

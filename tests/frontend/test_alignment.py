@@ -52,7 +52,7 @@ def image_and_corners():
 def test_tracks_follow_a_growing_deformation_that_klt_drifts_on():
     """Ten frames over which the warp grows to ``M_LINEAR``, tracked by the tracker with and
     without the alignment (``align_patch_px`` 0): the first frame's corners against their
-    true pixels. Measured: median 0.046 / 0.459 px, 90th percentile 0.28 / 2.18 px."""
+    true pixels. Measured: median 0.049 / 0.426 px, 90th percentile 0.28 / 2.06 px."""
     image = next(iter(iter_images(shipped("euroc_v1_01_micro"))))[1]
     errors, warps = {}, None
     for side in (SIDE, 0):

@@ -76,7 +76,8 @@ def test_tracks_stay_on_their_points(tracked):
     """KLT drifts from frame to frame; with a 21 px window (the earlier default) the
     observations 10 frames old or more were 0.60 px (median) and 2.53 px (95th percentile)
     off their points here, with the 15 px window 0.50 and 2.12 px; with each track then
-    aligned against the patch it was born with (`alignment`), 0.056 and 0.30 px."""
+    aligned against the patch it was born with (`alignment`), 0.056 and 0.30 px (with the
+    15 px window, and the 11 px one that KLT now uses)."""
     old = tracked.errors[tracked.ages >= 10]
     median, p95 = np.median(old), np.percentile(old, 95)
     print(f"observations 10+ frames old: {len(old)}, error median {median:.3f} px, "

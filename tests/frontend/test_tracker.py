@@ -63,8 +63,8 @@ def test_at_least_150_features_per_frame_spread_over_the_grid(frames):
 def test_static_tracks_survive_without_drift(frames, first):
     """Twelve frames of a still camera. The tracks are aligned against their first frame's
     patches with an affine warp, which a direct KLT from the first frame to the last does not
-    estimate: they differ by 0.055 px (median; 0.011 px for KLT's chained tracks) and by up to
-    0.69 px on single features (0.36 px), and a homography through the tracks leaves 0.27 px
+    estimate: they differ by 0.060 px (median; 0.011 px for KLT's chained tracks) and by up to
+    0.56 px on single features (0.36 px), and a homography through the tracks leaves 0.26 px
     at the 90th percentile (0.24 px)."""
     state, tracks0 = first
     for image in frames[1:]:
