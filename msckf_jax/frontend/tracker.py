@@ -174,10 +174,15 @@ def _inside(uv: np.ndarray, resolution: tuple[int, int]) -> np.ndarray:
 _PER_TRACK = ("ids", "uv", "xy_n", "ages", "response", "warp")
 
 
+def _rows(templates: Templates, rows: np.ndarray) -> Templates:
+    """The templates of ``rows`` (a mask or indices)."""
+    return Templates(*(a[rows] for a in templates))
+
+
 def _select(state: TrackerState, keep: np.ndarray, **replace) -> TrackerState:
     """State with the per-track arrays restricted to ``keep``."""
     fields = {name: getattr(state, name)[keep] for name in _PER_TRACK}
-    fields["templates"] = Templates(*(a[keep] for a in state.templates))
+    fields["templates"] = _rows(state.templates, keep)
     return state._replace(**{**fields, **replace})
 
 
@@ -211,16 +216,15 @@ def _align(config: TrackerConfig, state: TrackerState, image, uv_klt, ok):
     ``image`` (`alignment.align`), when the patch correlates with its template, moved at most
     ``align_max_shift_px`` and converged (``align_converged_px``); elsewhere KLT's pixels are
     kept and the templates taken anew from ``image``, as they are where the warp has deformed
-    too far. Tracks whose template has
-    too little texture (``align_min_texture``, a straight edge, a blank wall) keep KLT's
-    pixels and their template. Returns the state with the new templates and warps, and the
-    pixels (N, 2)."""
+    too far. Tracks whose template has too little texture (``align_min_texture``, a straight
+    edge, a blank wall) keep KLT's pixels and their template. Returns the state with the new
+    templates and warps, and the pixels (N, 2)."""
     if not config.align_patch_px:
         return state, uv_klt
     textured = ok & (state.templates.texture > config.align_min_texture)
     idx = np.flatnonzero(textured)
     uv, warp, correlation, step = alignment.align(
-        image, Templates(*(a[idx] for a in state.templates)), uv_klt[idx], state.warp[idx],
+        image, _rows(state.templates, idx), uv_klt[idx], state.warp[idx],
         config.align_iterations)
     good = ((correlation > config.align_min_correlation) & (step < config.align_converged_px)
             & (np.linalg.norm(uv - uv_klt[idx], axis=1) < config.align_max_shift_px))

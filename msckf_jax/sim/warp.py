@@ -1,4 +1,6 @@
-"""Exact pure-rotation views of a real image, to measure rotation-aided tracking (S3.3)."""
+"""Exact views of a real image under known motions: a pure rotation through the lens model, to
+measure rotation-aided tracking (S3.3), and an affine map with a change of contrast and
+brightness, to measure the alignment of deforming patches."""
 
 import cv2
 import numpy as np
@@ -33,3 +35,13 @@ def in_view(uv: np.ndarray, seen: np.ndarray) -> np.ndarray:
     ok = inside.copy()
     ok[inside] = seen[ij[inside, 1], ij[inside, 0]]
     return ok
+
+
+def affine_view(image: np.ndarray, linear: np.ndarray, gain: float = 1.0, offset: float = 0.0):
+    """``image`` (uint8) mapped by ``x -> linear (x - c) + c`` about its centre ``c`` (bicubic),
+    times ``gain`` plus ``offset`` grey levels, and the 2x3 map of its pixels into the view."""
+    h, w = image.shape
+    centre = np.array([w / 2, h / 2])
+    M = np.column_stack([linear, centre - linear @ centre])
+    view = cv2.warpAffine(image.astype(np.float32), M, (w, h), flags=cv2.INTER_CUBIC)
+    return np.clip(gain * view + offset, 0, 255).round().astype(np.uint8), M

@@ -16,6 +16,7 @@ from msckf_jax.datasets import shipped
 from msckf_jax.datasets.euroc import iter_images
 from msckf_jax.frontend import alignment
 from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
+from msckf_jax.sim.warp import affine_view
 
 CONFIG = TrackerConfig()
 CAM = camera_from_config(load_config(default_config_path()).camera)
@@ -30,30 +31,29 @@ def _warp(image: np.ndarray, fraction: float):
     """``image`` warped about its centre by ``fraction`` of ``M_LINEAR`` (I at 0), its
     contrast raised by 30 % and its brightness lowered by 25 grey levels as much; and the 2x3
     map of its pixels."""
-    h, w = image.shape
     linear = np.eye(2) + fraction * (M_LINEAR - np.eye(2))
-    centre = np.array([w / 2, h / 2])
-    M = np.column_stack([linear, centre - linear @ centre])
-    moved = cv2.warpAffine(image.astype(np.float32), M, (w, h), flags=cv2.INTER_CUBIC)
-    moved = (1 + 0.3 * fraction) * moved - 25 * fraction
-    return np.clip(moved, 0, 255).round().astype(np.uint8), M
+    return affine_view(image, linear, 1 + 0.3 * fraction, -25 * fraction)
 
 
 @pytest.fixture(scope="module")
-def image_and_corners():
+def image():
+    """The first shipped frame."""
+    return next(iter(iter_images(shipped("euroc_v1_01_micro"))))[1]
+
+
+@pytest.fixture(scope="module")
+def image_and_corners(image):
     """The first shipped frame and its corners away from the border."""
-    image = next(iter(iter_images(shipped("euroc_v1_01_micro"))))[1]
     _, tracks = initial_state(CONFIG, CAM, image)
     h, w = image.shape
     inside = np.all((tracks.uv > 3 * SIDE) & (tracks.uv < np.array([w, h]) - 3 * SIDE), axis=1)
     return image, tracks.uv[inside].astype(np.float32)
 
 
-def test_tracks_follow_a_growing_deformation_that_klt_drifts_on():
+def test_tracks_follow_a_growing_deformation_that_klt_drifts_on(image):
     """Ten frames over which the warp grows to ``M_LINEAR``, tracked by the tracker with and
     without the alignment (``align_patch_px`` 0): the first frame's corners against their
     true pixels. Measured: median 0.049 / 0.426 px, 90th percentile 0.28 / 2.06 px."""
-    image = next(iter(iter_images(shipped("euroc_v1_01_micro"))))[1]
     errors, warps = {}, None
     for side in (SIDE, 0):
         config = dataclasses.replace(CONFIG, align_patch_px=side)
