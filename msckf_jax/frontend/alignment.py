@@ -40,10 +40,15 @@ def _offsets(side: int) -> np.ndarray:
 
 
 @functools.cache
-def _moments(side: int) -> np.ndarray:
-    """Columns ``[1, x, y]`` (side^2, 3) float32 of the offsets (read-only): a patch's values
-    times them sum to the gradient of the warp's parameters (`_gradient`)."""
-    moments = np.column_stack([np.ones(side * side, np.float32), _offsets(side)])
+def _moments(side: int, order: int = 1) -> np.ndarray:
+    """Columns ``[1, x, y]`` (side^2, 3) float32 of the offsets, with ``order`` 2 also
+    ``[x^2, x y, y^2]`` (side^2, 6) (read-only): a patch's values times them sum to the
+    gradient of the warp's parameters (`_gradient`), products of its gradients times them to
+    its Hessian (`make_templates`)."""
+    x, y = _offsets(side).T
+    columns = [np.ones(side * side, np.float32), x, y] + ([x * x, x * y, y * y] if order == 2
+                                                          else [])
+    moments = np.column_stack(columns)
     moments.flags.writeable = False
     return moments
 
@@ -55,15 +60,15 @@ def _gradient(grad_u: np.ndarray, grad_v: np.ndarray, error: np.ndarray, side: i
     return np.column_stack([su[:, 0], sv[:, 0], su[:, 1], su[:, 2], sv[:, 1], sv[:, 2]])
 
 
-def _sample(image: np.ndarray, uv: np.ndarray, A: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Bilinear samples (N, K) float32 of the uint8 ``image`` at ``uv + A x`` for each offset."""
+def _sample(image: np.ndarray, uv: np.ndarray, A: np.ndarray, side: int) -> np.ndarray:
+    """Bilinear samples (N, side^2) float32 of the uint8 ``image`` at ``uv + A x`` for each
+    offset ``x`` of a ``side`` square patch: the maps are ``[uv, A] [1, x, y]^T``, one product."""
     if not len(uv):
-        return np.zeros((0, len(offsets)), np.float32)
-    x, y = offsets[:, 0], offsets[:, 1]
-    map_u = uv[:, 0, None] + A[:, 0, 0, None] * x + A[:, 0, 1, None] * y
-    map_v = uv[:, 1, None] + A[:, 1, 0, None] * x + A[:, 1, 1, None] * y
-    samples = cv2.remap(image, map_u.astype(np.float32), map_v.astype(np.float32),
-                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return np.zeros((0, side * side), np.float32)
+    coefficients = np.concatenate([uv[:, :, None], A], axis=2).reshape(-1, 3)  # (2N, 3)
+    maps = (coefficients @ _moments(side).T).reshape(len(uv), 2, -1)
+    samples = cv2.remap(image, maps[:, 0], maps[:, 1], cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
     return samples.astype(np.float32)
 
 
@@ -78,20 +83,35 @@ def make_templates(image: np.ndarray, uv: np.ndarray, side: int) -> Templates:
     differences over a patch one pixel wider."""
     n = len(uv)
     identity = np.broadcast_to(np.eye(2, dtype=np.float32), (n, 2, 2))
-    wide = _sample(image, np.asarray(uv, np.float32), identity, _offsets(side + 2))
+    wide = _sample(image, np.asarray(uv, np.float32), identity, side + 2)
     wide = wide.reshape(n, side + 2, side + 2)
     k = side * side
     inner = wide[:, 1:-1, 1:-1].reshape(n, k)
     scale = 1.0 / np.maximum(inner.std(axis=1, keepdims=True), 1e-3)
     gu = (0.5 * (wide[:, 1:-1, 2:] - wide[:, 1:-1, :-2])).reshape(n, k) * scale
     gv = (0.5 * (wide[:, 2:, 1:-1] - wide[:, :-2, 1:-1])).reshape(n, k) * scale
-    x, y = _offsets(side).T
-    jacobian = np.stack([gu, gv, gu * x, gu * y, gv * x, gv * y], axis=-1)
-    hessian = np.matmul(jacobian.transpose(0, 2, 1), jacobian)
+    hessian = _hessian(gu, gv, side)
     h_inv = np.linalg.inv(hessian + 1e-3 * np.eye(6, dtype=np.float32))
     texture = np.linalg.eigvalsh(hessian)[:, 0] / k
     return Templates(_normalized(inner), gu.astype(np.float32), gv.astype(np.float32),
                      h_inv.astype(np.float32), texture.astype(np.float32))
+
+
+def _hessian(grad_u: np.ndarray, grad_v: np.ndarray, side: int) -> np.ndarray:
+    """``J^T J`` (N, 6, 6) of ``J = [gu, gv, gu x, gu y, gv x, gv y]`` (`_gradient`): each
+    entry a gradient product (``gu^2``, ``gu gv``, ``gv^2``) summed against a moment
+    ``[1, x, y, x^2, x y, y^2]``."""
+    moments = _moments(side, 2)
+    uu, uv, vv = ((a * b) @ moments for a, b in ((grad_u, grad_u), (grad_u, grad_v),
+                                                  (grad_v, grad_v)))
+
+    def block(s):  # the 3x3 block [[1, x, y], [x, x^2, xy], [y, xy, y^2]] of a product's sums
+        return np.stack([s[:, [0, 1, 2]], s[:, [1, 3, 4]], s[:, [2, 4, 5]]], axis=1)
+
+    # parameter order (du, dv, A00, A01, A10, A11) = (u: 1, x, y) interleaved with (v: 1, x, y)
+    order = [0, 3, 1, 2, 4, 5]
+    full = np.block([[block(uu), block(uv)], [block(uv).transpose(0, 2, 1), block(vv)]])
+    return full[:, order][:, :, order]
 
 
 def _inverse_2x2(M: np.ndarray) -> np.ndarray:
@@ -116,11 +136,10 @@ def align(image: np.ndarray, templates: Templates, uv: np.ndarray, A: np.ndarray
     ``A``, the normalized correlation (N,) of its template with the patch the last step
     started from, and that step's length (N,) px."""
     side = int(round(np.sqrt(templates.values.shape[1])))
-    offsets = _offsets(side)
     uv, A = np.asarray(uv, np.float32), np.asarray(A, np.float32)
     identity = np.eye(2, dtype=np.float32)
     for _ in range(iterations):
-        patch = _normalized(_sample(image, uv, A, offsets))
+        patch = _normalized(_sample(image, uv, A, side))
         error = patch - templates.values
         gradient = _gradient(templates.grad_u, templates.grad_v, error, side)
         delta = np.matmul(templates.h_inv, gradient[..., None])[..., 0]

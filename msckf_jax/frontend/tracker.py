@@ -72,6 +72,8 @@ class TrackerState(NamedTuple):
     next_id: int  # id of the next new feature
     templates: Templates  # (N,) patches the tracks are aligned against (`alignment`)
     warp: np.ndarray  # (N, 2, 2) float32, each template's affine map into the last image
+    stale: np.ndarray  # (N,) bool, template to be taken anew at ``uv`` (during a frame only:
+    #                    `_detect` makes them with the new features' templates, in one call)
 
 
 class PreparedImage(NamedTuple):
@@ -171,7 +173,7 @@ def _inside(uv: np.ndarray, resolution: tuple[int, int]) -> np.ndarray:
     return (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
 
 
-_PER_TRACK = ("ids", "uv", "xy_n", "ages", "response", "warp")
+_PER_TRACK = ("ids", "uv", "xy_n", "ages", "response", "warp", "stale")
 
 
 def _rows(templates: Templates, rows: np.ndarray) -> Templates:
@@ -201,24 +203,25 @@ def _track(config, cam, state, image, R_cp, p_cp, depth_p, timings) -> TrackerSt
         state, uv_new = _align(config, state, image, uv_new, ok)
         ok &= _inside(uv_new, cam.resolution)
     with _stage(timings, "track"):
-        xy_new = undistort_points(cam, uv_new[ok])
-        prev_xy = state.xy_n[ok]
-        state = _select(state, ok, uv=uv_new[ok], xy_n=xy_new)
+        tracked = np.flatnonzero(ok)
+        xy_new = undistort_points(cam, uv_new[tracked])
     with _stage(timings, "ransac"):
         focal = float(np.mean(np.asarray(cam.intrinsics)[:2]))
-        inliers = two_point_ransac(prev_xy, state.xy_n, R_cp, config.ransac_threshold_px / focal,
-                                   config.ransac_iterations)
-    return _select(state, inliers, ages=state.ages[inliers] + 1)
+        inliers = two_point_ransac(state.xy_n[tracked], xy_new, R_cp,
+                                   config.ransac_threshold_px / focal, config.ransac_iterations)
+    kept = tracked[inliers]  # one selection of the tracks (their templates copied once)
+    return _select(state, kept, uv=uv_new[kept], xy_n=xy_new[inliers],
+                   ages=state.ages[kept] + 1)
 
 
 def _align(config: TrackerConfig, state: TrackerState, image, uv_klt, ok):
     """The tracks ``ok`` moved from KLT's pixels ``uv_klt`` to their templates' patches in
     ``image`` (`alignment.align`), when the patch correlates with its template, moved at most
     ``align_max_shift_px`` and converged (``align_converged_px``); elsewhere KLT's pixels are
-    kept and the templates taken anew from ``image``, as they are where the warp has deformed
-    too far. Tracks whose template has too little texture (``align_min_texture``, a straight
-    edge, a blank wall) keep KLT's pixels and their template. Returns the state with the new
-    templates and warps, and the pixels (N, 2)."""
+    kept and the templates marked stale (taken anew from ``image`` by `_detect`), as they are
+    where the warp has deformed too far. Tracks whose template has too little texture
+    (``align_min_texture``, a straight edge, a blank wall) keep KLT's pixels and their
+    template. Returns the state with the new warps and stale marks, and the pixels (N, 2)."""
     if not config.align_patch_px:
         return state, uv_klt
     textured = ok & (state.templates.texture > config.align_min_texture)
@@ -233,13 +236,9 @@ def _align(config: TrackerConfig, state: TrackerState, image, uv_klt, ok):
     kept[idx] = good & (np.abs(singular - 1.0) < config.align_max_deformation).all(axis=1)
     uv_out, warp_out = uv_klt.copy(), state.warp.copy()
     uv_out[idx[good]], warp_out[idx[good]] = uv[good], warp[good]
-    renew = np.flatnonzero(textured & ~kept)
-    templates = state.templates
-    if len(renew):
-        fresh = _templates(config, image, uv_out[renew])
-        templates = Templates(*(_replaced(a, renew, b) for a, b in zip(templates, fresh)))
-        warp_out[renew] = np.eye(2, dtype=np.float32)
-    return state._replace(templates=templates, warp=warp_out), uv_out
+    stale = textured & ~kept
+    warp_out[stale] = np.eye(2, dtype=np.float32)
+    return state._replace(warp=warp_out, stale=stale), uv_out
 
 
 def _templates(config: TrackerConfig, image, uv) -> Templates:
@@ -251,9 +250,10 @@ def _templates(config: TrackerConfig, image, uv) -> Templates:
     return Templates(flat, flat, flat, np.zeros((n, 6, 6), np.float32), np.zeros(n, np.float32))
 
 
-def _replaced(array: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """A copy of ``array`` with ``array[rows] = values``."""
-    out = array.copy()
+def _replaced(array: np.ndarray, rows: np.ndarray, values: np.ndarray,
+              appended: np.ndarray) -> np.ndarray:
+    """``array`` with ``array[rows] = values`` and ``appended`` after it (one new array)."""
+    out = np.concatenate([array, appended])
     out[rows] = values
     return out
 
@@ -261,23 +261,25 @@ def _replaced(array: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.nda
 def _prune(config: TrackerConfig, cam: Camera, state: TrackerState) -> TrackerState:
     """S5: drop tracks within ``merge_distance_px`` of a better one, keep at most
     ``max_per_cell`` per grid cell and ``max_features`` overall; older, then stronger, is better."""
-    shadowed = features.shadowed(state.uv, config.merge_distance_px, state.ages, state.response)
-    state = _select(state, ~shadowed)
+    kept = np.flatnonzero(~features.shadowed(state.uv, config.merge_distance_px, state.ages,
+                                             state.response))
     cell_px, cols = _grid(config, cam)
-    cells = features.cell_index(state.uv, cell_px, cols)
-    keep = features.keep_best_per_cell(cells, config.max_per_cell, state.ages, state.response)
-    state = _select(state, keep)
-    everywhere = np.zeros(len(state.ids), dtype=np.int64)
-    return _select(state, features.keep_best_per_cell(everywhere, config.max_features,
-                                                      state.ages, state.response))
+    cells = features.cell_index(state.uv[kept], cell_px, cols)
+    kept = kept[features.keep_best_per_cell(cells, config.max_per_cell, state.ages[kept],
+                                            state.response[kept])]
+    everywhere = np.zeros(len(kept), dtype=np.int64)
+    kept = kept[features.keep_best_per_cell(everywhere, config.max_features, state.ages[kept],
+                                            state.response[kept])]
+    return _select(state, kept)  # one selection (the templates copied once)
 
 
-def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
-            prepared: PreparedImage) -> TrackerState:
-    """S2/S4: FAST corners away from existing tracks, filling each cell up to its limit."""
+def _new_corners(config: TrackerConfig, cam: Camera, state: TrackerState,
+                 prepared: PreparedImage) -> tuple[np.ndarray, np.ndarray]:
+    """S2/S4: FAST corners (M, 2) px and their responses (M,) away from existing tracks,
+    filling each cell up to its limit."""
     room = config.max_features - len(state.ids)
     if room <= 0:
-        return state
+        return np.zeros((0, 2), np.float32), np.zeros(0, np.float32)
     cell_px, cols = _grid(config, cam)
     n_cells = cols * config.grid_rows
     taken = np.bincount(features.cell_index(state.uv, cell_px, cols), minlength=n_cells)
@@ -293,9 +295,19 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
     keep = ~features.shadowed(uv, config.min_distance_px, response)
     uv, response = uv[keep], response[keep]
     keep = features.keep_best_per_cell(np.zeros(len(uv), dtype=np.int64), room, response)
-    uv, response = uv[keep], response[keep]
+    return uv[keep], response[keep]
+
+
+def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
+            prepared: PreparedImage) -> TrackerState:
+    """`_new_corners` added as new tracks, their templates and the stale ones made from the
+    prepared image in one call."""
+    uv, response = _new_corners(config, cam, state, prepared)
     n_new = len(uv)
-    fresh = _templates(config, prepared.image, uv)
+    stale = np.flatnonzero(state.stale)
+    made = _templates(config, prepared.image, np.concatenate([state.uv[stale], uv]))
+    templates = Templates(*(_replaced(a, stale, b[:len(stale)], b[len(stale):])
+                            for a, b in zip(state.templates, made)))
     return state._replace(
         ids=np.concatenate([state.ids, state.next_id + np.arange(n_new)]),
         uv=np.concatenate([state.uv, uv]),
@@ -303,9 +315,10 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
         ages=np.concatenate([state.ages, np.ones(n_new, dtype=np.int64)]),
         response=np.concatenate([state.response, response]),
         next_id=state.next_id + n_new,
-        templates=Templates(*(np.concatenate([a, b]) for a, b in zip(state.templates, fresh))),
+        templates=templates,
         warp=np.concatenate([state.warp, np.broadcast_to(np.eye(2, dtype=np.float32),
                                                          (n_new, 2, 2))]),
+        stale=np.zeros(len(state.ids) + n_new, dtype=bool),
     )
 
 
@@ -322,7 +335,7 @@ def initial_state(config: TrackerConfig, cam: Camera, image: np.ndarray | Prepar
                          np.zeros((0, 2), np.float32), np.zeros((0, 2)),
                          np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), 0,
                          _templates(config, prepared.image, np.zeros((0, 2))),
-                         np.zeros((0, 2, 2), np.float32))
+                         np.zeros((0, 2, 2), np.float32), np.zeros(0, dtype=bool))
     with _stage(timings, "detect"):
         state = _detect(config, cam, empty, prepared)
     return state, _output(state)

@@ -112,10 +112,11 @@ def test_texture_is_low_on_a_straight_edge():
 
 
 @pytest.mark.parametrize("edge", [False, True])
-def test_gradient_is_the_warps_jacobian_against_autodiff(edge):
-    """`alignment._gradient` (``J^T e`` through the patch moments) against ``J`` from
-    `jax.jacfwd` of the warp ``x -> uv + (I + dA) x + d`` times the image gradient, for random
-    gradients and for a straight edge's (``gv`` zero: the near-degenerate case)."""
+def test_gradient_and_hessian_are_the_warps_jacobian_against_autodiff(edge):
+    """`alignment._gradient` (``J^T e``) and `alignment._hessian` (``J^T J``), both through
+    the patch moments, against ``J`` from `jax.jacfwd` of the warp ``x -> uv + (I + dA) x + d``
+    times the image gradient, for random gradients and for a straight edge's (``gv`` zero: the
+    near-degenerate case, a singular ``J^T J``)."""
     rng = np.random.default_rng(1)
     n, k = 4, SIDE * SIDE
     grad_u, grad_v, error = rng.normal(size=(3, n, k))
@@ -132,6 +133,8 @@ def test_gradient_is_the_warps_jacobian_against_autodiff(edge):
     expected = np.einsum("nki,nk->ni", J, error)
     np.testing.assert_allclose(alignment._gradient(grad_u, grad_v, error, SIDE), expected,
                                rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(alignment._hessian(grad_u, grad_v, SIDE),
+                               np.einsum("nki,nkj->nij", J, J), rtol=1e-10, atol=1e-9)
 
 
 def test_closed_form_2x2_inverse_and_singular_values():
