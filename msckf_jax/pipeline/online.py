@@ -4,6 +4,7 @@ filter's predicted rotation)."""
 
 import enum
 import functools
+import math
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -26,6 +27,7 @@ from msckf_jax.core.state import (
     FrameReport,
     NavState,
     calibration_sigma,
+    empty_report,
     float64_array,
 )
 from msckf_jax.datasets.sequence import ImuSamples, Sequence, prefetched
@@ -160,6 +162,7 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         return state._replace(calib=state.calib._replace(time_offset_s=start_offset))
 
     state, plans = fresh(nav0), planner_for(config)
+    readback = jax.eval_shape(lambda s: (frame_output(s), empty_report()), state)
     first = int(np.searchsorted(frame_t, float(nav0.t) - 1e-9))
     log = _FrameLog(fcfg, read_back(nav0), progress)
     t_now = float(nav0.t)
@@ -182,14 +185,14 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
         (not waited for)."""
         plan, stats = plans.plan(*features, imu_window(imu, t1, fcfg.zupt_window_s))
         *leading, last = chunks(t0, t1, width)
-        state, outputs, report = frame(propagated(state, leading), last, plan, noise)
-        return state, (outputs, report, stats)
+        state, outputs = frame(propagated(state, leading), last, plan, noise)
+        return state, (outputs, stats)
 
     def settle(pending):
         """Read back and record a dispatched frame; on a divergence, the reset (state and
         planner) to go on from, else None."""
-        k, t_frame, (outputs, report, stats) = pending
-        (nav, P_core, points, calib_now), report = read_back((outputs, report))
+        k, t_frame, (outputs, stats) = pending
+        (nav, P_core, points, calib_now), report = unpacked(np.asarray(outputs), readback)
         diverged = log.check(nav, P_core, report, stats)
         reset = None
         if diverged is not None:
@@ -302,14 +305,32 @@ class _FrameLog:
                          self.over_capacity, self.resets, self.restarts, wall_s, waiting_s)
 
 
+def packed(tree) -> jax.Array:
+    """Every leaf of ``tree`` raveled into one float64 vector (integers and booleans exactly),
+    so that the host reads a frame back in one transfer: leaf by leaf, the 23 leaves of a
+    frame's outputs took 1.9 ms of the host's time per frame (`jax.device_get`)."""
+    return jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(tree)])
+
+
+def unpacked(vector: np.ndarray, like):
+    """`packed`'s inverse on the host: numpy arrays of the shapes and dtypes of ``like`` (a
+    tree of `jax.ShapeDtypeStruct`, as `jax.eval_shape` gives)."""
+    leaves, treedef = jax.tree.flatten(like)
+    ends = np.cumsum([math.prod(x.shape) for x in leaves])
+    if len(ends) and ends[-1] != vector.size:
+        raise ValueError(f"packed vector of {vector.size} values, expected {ends[-1]}")
+    parts = np.split(vector, ends[:-1])
+    return treedef.unflatten([p.reshape(x.shape).astype(x.dtype) for p, x in zip(parts, leaves)])
+
+
 @functools.lru_cache(maxsize=8)
 def frame_program(filt: Filter):
-    """The jitted ``(state, chunk, plan, noise) -> (state, frame_output(state), report)``: a
-    frame (`Filter.frame`: propagation and ``on_frame``) and what the host reads back of it,
-    one call per frame."""
+    """The jitted ``(state, chunk, plan, noise) -> (state, packed((frame_output(state),
+    report)))``: a frame (`Filter.frame`: propagation and ``on_frame``) and what the host
+    reads back of it (`unpacked`), one call per frame."""
     def frame(state: FilterState, chunk, plan, noise):
         state, report = filt.frame(state, chunk, plan, noise)
-        return state, frame_output(state), report
+        return state, packed((frame_output(state), report))
 
     return jax.jit(frame)
 

@@ -1,11 +1,14 @@
 """Run bookkeeping: progress reporting that does not flood a log, the peak memory, the
-frontend observed ahead on its own thread; IMU dropouts in flight."""
+frontend observed ahead on its own thread, a frame's outputs read back in one vector; IMU
+dropouts in flight."""
 
 import dataclasses
 import io
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -15,11 +18,28 @@ from msckf_jax.core.state import ATT, POS, VEL, initial_state
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.errors import InputError
 from msckf_jax.pipeline.initialization import nav_state_at
-from msckf_jax.pipeline.online import ObserveAhead
+from msckf_jax.pipeline.online import ObserveAhead, packed, unpacked
 from msckf_jax.pipeline.planning import frame_chunks, frames_by_index
 from msckf_jax.pipeline.progress import LogProgress, progress_bar
 from msckf_jax.pipeline.runs import execute, peak_memory_mb
 from msckf_jax.sim import sequence, trajectory
+
+
+def test_a_frames_outputs_come_back_exactly_from_one_vector():
+    """`packed` in the program, `unpacked` on the host: every leaf back with its shape, dtype
+    and value (integers up to 2^53 and booleans exactly, an empty landmark array too); a
+    vector of the wrong length is refused."""
+    tree = {"count": jnp.asarray(2**53 - 1), "still": jnp.asarray(True),
+            "P": jnp.arange(12.0).reshape(3, 4) / 7.0, "points": jnp.zeros((0, 3)),
+            "flags": jnp.asarray([True, False, True]), "t": jnp.asarray(1403715273.262143)}
+    vector = np.asarray(jax.jit(packed)(tree))
+    assert vector.shape == (1 + 1 + 12 + 0 + 3 + 1,) and vector.dtype == np.float64
+    back = unpacked(vector, jax.eval_shape(lambda: tree))
+    for name, value in tree.items():
+        assert back[name].dtype == value.dtype and back[name].shape == value.shape, name
+        np.testing.assert_array_equal(back[name], np.asarray(value), err_msg=name)
+    with pytest.raises(ValueError, match="17 values, expected 18"):
+        unpacked(vector[:-1], jax.eval_shape(lambda: tree))
 
 
 def test_progress_on_a_log_is_one_line_every_few_seconds():
