@@ -307,8 +307,9 @@ class _FrameLog:
 
 def packed(tree) -> jax.Array:
     """Every leaf of ``tree`` raveled into one float64 vector (integers and booleans exactly),
-    so that the host reads a frame back in one transfer: leaf by leaf, the 23 leaves of a
-    frame's outputs took 1.9 ms of the host's time per frame (`jax.device_get`)."""
+    so that the host reads a frame back in one transfer: leaf by leaf (`jax.device_get`), the
+    23 leaves of a frame's outputs took 1.9 ms of the host's time per frame under cProfile;
+    packed, the step-by-step replay of the real tracks took 1.63 instead of 2.05 ms per frame."""
     return jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(tree)])
 
 
