@@ -72,10 +72,17 @@ def _sample(image: np.ndarray, uv: np.ndarray, A: np.ndarray, side: int) -> np.n
     return samples.astype(np.float32)
 
 
+def _centred(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``values`` (N, K) less their mean, and their standard deviation (N, 1), at
+    least 1e-3."""
+    centred = values - values.mean(axis=1, keepdims=True)
+    return centred, np.maximum(np.sqrt((centred * centred).mean(axis=1, keepdims=True)), 1e-3)
+
+
 def _normalized(values: np.ndarray) -> np.ndarray:
     """Rows of ``values`` (N, K) less their mean, over their standard deviation."""
-    centred = values - values.mean(axis=1, keepdims=True)
-    return centred / np.maximum(np.sqrt((centred * centred).mean(axis=1, keepdims=True)), 1e-3)
+    centred, std = _centred(values)
+    return centred / std
 
 
 def make_templates(image: np.ndarray, uv: np.ndarray, side: int) -> Templates:
@@ -86,15 +93,14 @@ def make_templates(image: np.ndarray, uv: np.ndarray, side: int) -> Templates:
     wide = _sample(image, np.asarray(uv, np.float32), identity, side + 2)
     wide = wide.reshape(n, side + 2, side + 2)
     k = side * side
-    inner = wide[:, 1:-1, 1:-1].reshape(n, k)
-    scale = 1.0 / np.maximum(inner.std(axis=1, keepdims=True), 1e-3)
+    centred, std = _centred(wide[:, 1:-1, 1:-1].reshape(n, k))  # one mean and std per patch
+    scale = 1.0 / std
     gu = (0.5 * (wide[:, 1:-1, 2:] - wide[:, 1:-1, :-2])).reshape(n, k) * scale
     gv = (0.5 * (wide[:, 2:, 1:-1] - wide[:, :-2, 1:-1])).reshape(n, k) * scale
-    hessian = _hessian(gu, gv, side)
+    hessian = _hessian(gu, gv, side)  # float32 throughout, as are the samples
     h_inv = np.linalg.inv(hessian + 1e-3 * np.eye(6, dtype=np.float32))
     texture = np.linalg.eigvalsh(hessian)[:, 0] / k
-    return Templates(_normalized(inner), gu.astype(np.float32), gv.astype(np.float32),
-                     h_inv.astype(np.float32), texture.astype(np.float32))
+    return Templates(centred / std, gu, gv, h_inv, texture)
 
 
 def _hessian(grad_u: np.ndarray, grad_v: np.ndarray, side: int) -> np.ndarray:
