@@ -35,6 +35,7 @@ from msckf_jax.core.state import (
     FilterState,
     NavState,
     clone_index,
+    with_rows,
 )
 
 
@@ -137,10 +138,7 @@ def augment(state: FilterState, slot, frame, time_offset_s0: float,
     J = clone_jacobian(lin, state.omega_b, calib, delta)
     P = state.P
     start = jnp.asarray(clone_index(slot), jnp.int32)
-    zero = jnp.zeros((), jnp.int32)
-    rows = J @ P[:CORE_DIM, :]
-    P = lax.dynamic_update_slice(P, rows, (start, zero))
-    P = lax.dynamic_update_slice(P, rows.T, (zero, start))
+    P = with_rows(P, start, J @ P[:CORE_DIM, :])
     P = lax.dynamic_update_slice(P, J @ P[:CORE_DIM, :CORE_DIM] @ J.T, (start, start))
     c = state.clones
     clones = c._replace(

@@ -262,8 +262,13 @@ def landmark_positions(state: FilterState):
 def drop(state: FilterState, mask) -> FilterState:
     """Marginalize the landmarks where ``mask`` (L,): zero their rows and columns."""
     start = landmark_rows(state.clones.valid.shape[0]).start
-    keep = jnp.concatenate([jnp.ones(start, bool), jnp.repeat(~mask, LANDMARK_DIM)])
-    P = state.P * keep[:, None] * keep[None, :]
+    keep = jnp.repeat(~mask, LANDMARK_DIM)
+
+    def zeroed(P):
+        P = P.at[start:, :].multiply(keep[:, None])
+        return P.at[:, start:].multiply(keep[None, :])
+
+    P = jax.lax.cond(jnp.any(mask), zeroed, lambda P: P, state.P)
     lm = state.landmarks
     return state._replace(P=P, landmarks=lm._replace(valid=lm.valid & ~mask))
 

@@ -173,6 +173,14 @@ def clone_index(slot):
     return CORE_DIM + CLONE_DIM * slot
 
 
+def with_rows(P, start, rows):
+    """``P`` with rows ``start .. start + k - 1`` set to ``rows`` (k, n) and the same columns to
+    ``rows^T`` (``start`` may be traced): two slice writes, not a pass over ``P``."""
+    start, zero = jnp.asarray(start, jnp.int32), jnp.zeros((), jnp.int32)
+    P = jax.lax.dynamic_update_slice(P, rows, (start, zero))
+    return jax.lax.dynamic_update_slice(P, rows.T, (zero, start))
+
+
 def clone_rows(max_clones: int) -> slice:
     """The covariance rows of the whole clone window."""
     return slice(CORE_DIM, CORE_DIM + CLONE_DIM * max_clones)

@@ -3,17 +3,12 @@
 import jax.numpy as jnp
 from jax import lax
 
-from msckf_jax.core.state import CLONE_DIM, FilterState, clone_index
+from msckf_jax.core.state import CLONE_DIM, FilterState, clone_index, with_rows
 
 
 def marginalize(state: FilterState, slot) -> FilterState:
     """Drop clone ``slot``: zero its covariance rows and columns, mark it empty."""
-    P = state.P
-    n = P.shape[0]
-    idx = jnp.arange(n)
-    start = clone_index(slot)
-    keep = (idx < start) | (idx >= start + CLONE_DIM)
-    P = P * keep[:, None] * keep[None, :]
+    P = with_rows(state.P, clone_index(slot), jnp.zeros((CLONE_DIM, state.P.shape[0])))
     c = state.clones
     clones = c._replace(valid=c.valid.at[slot].set(False), frame=c.frame.at[slot].set(-1))
     tracks = state.tracks._replace(obs=state.tracks.obs.at[:, slot].set(False))

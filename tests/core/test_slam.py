@@ -279,6 +279,9 @@ def test_drop_removes_the_rows(config):
     assert not bool(out.landmarks.valid[1])
     assert not np.any(np.asarray(out.P[-3:])) and not np.any(np.asarray(out.P[:, -3:]))
     assert np.array_equal(out.P[:-3, :-3], state.P[:-3, :-3])
+    none = slam.drop(state, jnp.array([False, False]))
+    assert np.array_equal(none.P, state.P) and np.array_equal(none.landmarks.valid,
+                                                              state.landmarks.valid)
 
 
 def test_landmark_jacobians_annihilate_the_unobservable_directions():
