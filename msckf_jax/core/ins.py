@@ -22,7 +22,18 @@ from msckf_jax.core.geometry import (
     skew,
     so3_left_jacobian,
 )
-from msckf_jax.core.state import ATT, BA, BG, IMU_DIM, POS, VEL, FilterState, ImuChunk, NavState
+from msckf_jax.core.state import (
+    ATT,
+    BA,
+    BG,
+    IMU_DIM,
+    POS,
+    VEL,
+    FilterState,
+    ImuChunk,
+    NavState,
+    with_rows,
+)
 
 
 def gravity_n(gravity: float) -> jnp.ndarray:
@@ -195,10 +206,7 @@ def propagate(state: FilterState, chunk: ImuChunk, noise, gravity: float,
     (P_ii, Phi_acc), _ = jax.lax.scan(covariance, (P[:IMU_DIM, :IMU_DIM], jnp.eye(IMU_DIM)),
                                       (Phi, Q))
     omega_b = _last_moved(chunk.gyro_b, moved, state.omega_b)
-    P_ic = Phi_acc @ P[:IMU_DIM, IMU_DIM:]
-    P = P.at[:IMU_DIM, :IMU_DIM].set(P_ii)
-    P = P.at[:IMU_DIM, IMU_DIM:].set(P_ic)
-    P = P.at[IMU_DIM:, :IMU_DIM].set(P_ic.T)
+    P = with_rows(P, 0, jnp.concatenate([P_ii, Phi_acc @ P[:IMU_DIM, IMU_DIM:]], axis=1))
     return state._replace(nav=nav, nav_fej=nav_fej, omega_b=omega_b, P=P)
 
 

@@ -175,7 +175,8 @@ def clone_index(slot):
 
 def with_rows(P, start, rows):
     """``P`` with rows ``start .. start + k - 1`` set to ``rows`` (k, n) and the same columns to
-    ``rows^T`` (``start`` may be traced): two slice writes, not a pass over ``P``."""
+    ``rows^T`` (``start`` may be traced; the rows' own k x k block must be symmetric): two
+    slice writes, not a pass over ``P``."""
     start, zero = jnp.asarray(start, jnp.int32), jnp.zeros((), jnp.int32)
     P = jax.lax.dynamic_update_slice(P, rows, (start, zero))
     return jax.lax.dynamic_update_slice(P, rows.T, (zero, start))

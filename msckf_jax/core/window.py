@@ -8,7 +8,8 @@ from msckf_jax.core.state import CLONE_DIM, FilterState, clone_index, with_rows
 
 def marginalize(state: FilterState, slot) -> FilterState:
     """Drop clone ``slot``: zero its covariance rows and columns, mark it empty."""
-    P = with_rows(state.P, clone_index(slot), jnp.zeros((CLONE_DIM, state.P.shape[0])))
+    P = with_rows(state.P, clone_index(slot), jnp.zeros((CLONE_DIM, state.P.shape[0]),
+                                                       state.P.dtype))
     c = state.clones
     clones = c._replace(valid=c.valid.at[slot].set(False), frame=c.frame.at[slot].set(-1))
     tracks = state.tracks._replace(obs=state.tracks.obs.at[:, slot].set(False))
