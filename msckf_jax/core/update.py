@@ -20,8 +20,8 @@ each feature's rows are then whitened before the projection (`_null_space_terms`
 the generalized least squares of that covariance, exactly; a whitened row has blocks on its
 clone and on the track's previous observation's, so the information gains the blocks between
 them. The default ``tau_pixel`` (0.01 frames) is white noise. Measured: on the shipped real
-V1_01 tracks the innovations' likelihood is far higher with a correlation (-57.8 nats per frame
-at 20 frames and 1 px against -49.3 white) and the replay at 50 frames 0.0154 m against
+V1_01 tracks the innovations' likelihood is far higher with a correlation (-57.2 nats per frame
+at 50 frames and 1 px against -49.3 white) and the replay at 50 frames 0.0154 m against
 0.0169 m white; on ten rendered 40 s flights through this frontend the mean ATE is 0.0096 m at
 50 frames against 0.0073 m white, hence the white default.
 """

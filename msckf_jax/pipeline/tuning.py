@@ -40,13 +40,13 @@ propagation, triangulation, projection and update:
   one and ended at the same pixel noise.) With that drift modelled, each track's error
   correlated over ``noise.tau_pixel`` frames (`msckf_jax.core.update`), the innovations are
   far likelier and the NLL's minimum in the pixel noise moves to 1-1.5 px (the whole 30 s
-  from the ground truth at the datasheet's IMU noise: -57.8 / -58.0 nats per frame at 1 px
-  and 20 frames / 1.5 px and 50 frames, replays 0.0183 / 0.0182 m; white: -51.4 at 0.5 px,
-  replay 0.435 m). Yet the NLL still prefers about 10x the datasheet's IMU noise (by 0.5
-  nats per frame; the replay 2x worse): from every value 10x, with ``tau_pixel`` started at
-  1 frame, `tune` ends at 0.0617 m on the whole tracks (3.7x the datasheet's; white, 0.0768
-  m, 4.5x), at 6.4 frames, 0.53 px and the IMU noise 6-16x. Counting the landmarks'
-  re-observations too (differenced, as the filter fuses them): 0.199 m held out.
+  from the ground truth at the datasheet's IMU noise: -57.2 / -58.1 nats per frame at 1 /
+  1.5 px and 50 frames, replays 0.0154 / 0.0182 m; white: -51.4 at 0.5 px, replay 0.435
+  m). Yet the NLL still prefers about 10x the datasheet's IMU noise (by 0.5 nats per frame;
+  the replay 2x worse): from every value 10x, with ``tau_pixel`` started at 1 frame, `tune`
+  ends at 0.0617 m on the whole tracks (3.7x the datasheet's; white, 0.0768 m, 4.5x), at
+  6.4 frames, 0.53 px and the IMU noise 6-16x. Counting the landmarks' re-observations too
+  (differenced, as the filter fuses them): 0.199 m held out.
 
 The replay a loss differentiates runs the configuration with ``filter.gate: huber``
 (`differentiable`): a feature beyond the 95 % quantile is down-weighted, not dropped, so the
