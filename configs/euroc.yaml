@@ -73,8 +73,6 @@ noise:
   tau_gyro: 3600.0                   # s
   tau_accel: 3600.0                  # s
   pixel_noise: 1.0                   # px
-  tau_pixel: 0.01                    # frames: a track's pixel error correlates over this
-                                     # many frames (0.01: white; see msckf_jax.core.update)
   init_sigma_attitude: 0.01          # rad
   init_sigma_velocity: 0.05          # m/s
   init_sigma_position: 0.01          # m

@@ -33,8 +33,6 @@ class NoiseParams(NamedTuple):
     tau_gyro: float  # s, correlation time of the gyro drift (eq 8)
     tau_accel: float  # s, correlation time of the accel bias (eq 8)
     pixel_noise: float  # px, std of a feature measurement
-    tau_pixel: float  # frames, correlation length of a track's pixel error: two observations
-    #                   of a track (or landmark) d frames apart correlate by exp(-d / tau_pixel)
     init_sigma_attitude: float  # rad, initial std of roll/pitch/yaw error
     init_sigma_velocity: float  # m/s
     init_sigma_position: float  # m

@@ -119,8 +119,7 @@ def _make_filter(camera, imu, ccfg, fcfg) -> Filter:
         if L > 0:
             sigma2 = (noise.pixel_noise / focal) ** 2
             state, used, nis = slam.update(state, plan.slot, plan.landmark_xy,
-                                           plan.landmark_seen, sigma2, noise.tau_pixel,
-                                           fcfg.fej)
+                                           plan.landmark_seen, sigma2, fcfg.fej)
             report = report._replace(slam_used=jnp.sum(used), slam_nis=nis,
                                      landmarks=jnp.sum(state.landmarks.valid))
         return state, report

@@ -32,7 +32,6 @@ from msckf_jax.core.update import (
     feature_blocks,
     msckf_update,
     projected_information,
-    uncorrelated,
     zero_motion_jacobian,
     zero_motion_residual,
     zero_velocity_jacobian,
@@ -132,8 +131,7 @@ def test_information_update_equals_stacked_qr_kalman_joseph(config):
         obs = jnp.asarray(rng.random(N) < 0.8).at[:3].set(True)
         blocks.append(feature_blocks(p_f, jnp.asarray(xy), obs, c.q_nc, c.p_nc))
     P_cc = state.P[CORE_DIM:, CORE_DIM:]
-    white = uncorrelated(N)
-    terms = jax.tree.map(lambda *x: jnp.stack(x), *[_null_space_terms(b, P_cc, sigma2, white)
+    terms = jax.tree.map(lambda *x: jnp.stack(x), *[_null_space_terms(b, P_cc, sigma2)
                                                     for b in blocks])
     A_cc = projected_information(terms, jnp.full(len(blocks), 1 / sigma2))
     b_c = jnp.sum(terms.vec, axis=0) / sigma2

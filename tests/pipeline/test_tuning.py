@@ -61,18 +61,15 @@ def log_noise(noise):
     return tuning.to_log(jax.tree_util.tree_map(lambda x: jnp.asarray(np.float64(x)), noise))
 
 
-@pytest.mark.parametrize("factor, tau_pixel", [(1.0, None), (0.3, 5.0)])
-def test_gradients_match_finite_differences(real_part, losses, loss_values, config, factor,
-                                            tau_pixel):
+@pytest.mark.parametrize("factor", [1.0, 0.3])
+def test_gradients_match_finite_differences(real_part, losses, loss_values, config, factor):
     """The gradients `tune` follows (its compiled value and gradient, batch of one), at the
     datasheet noise and at every noise and sigma 0.3x (features beyond the 95 % quantile:
-    Huber weights and Huber's tail in play) with the tracks' pixel error correlated over 5
-    frames."""
-    noise = config.noise._replace(tau_pixel=tau_pixel or config.noise.tau_pixel)
-    theta = log_noise(tuning.scaled(noise, NOISE_AND_SIGMA, factor))
+    Huber weights and Huber's tail in play)."""
+    theta = log_noise(tuning.scaled(config.noise, NOISE_AND_SIGMA, factor))
     batch = tuning.batch_data([real_part])
     jac = np.stack([np.asarray(tuning._value_and_grad(loss, FREE)(theta, batch)[1])
-                    for loss in losses])  # (2 losses, 14)
+                    for loss in losses])  # (2 losses, 13)
     fd = np.zeros_like(jac)
     for i in range(len(NoiseParams._fields)):
         e = NoiseParams(*(STEP if j == i else 0.0 for j in range(len(NoiseParams._fields))))
@@ -89,10 +86,7 @@ def test_gradients_match_finite_differences(real_part, losses, loss_values, conf
     # relative 1e-4, with a floor of 1e-6 of the loss's largest gradient for the parameters
     # that barely matter (init_sigma_position: translation is unobservable)
     assert np.all(err <= 1e-4 * np.abs(jac) + 1e-6 * scale), err / (np.abs(jac) + 1e-300)
-    # all but init_sigma_position, and tau_pixel where the datasheet's white noise leaves it
-    # without a gradient (a correlation of exp(-1 / 0.01) between frames)
-    assert np.sum(np.abs(jac) > 1e-6 * scale) == 2 * (len(NoiseParams._fields) - 1
-                                                      - (tau_pixel is None))
+    assert np.sum(np.abs(jac) > 1e-6 * scale) == 2 * 12  # all but init_sigma_position
 
 
 @pytest.mark.parametrize("factor", [0.1, 10.0])
@@ -240,25 +234,3 @@ def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, t
                      "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert np.isfinite(metrics["ate_rmse_m"]) and metrics["frames"] == len(part.frame_t)
-
-
-def test_nll_tells_correlated_track_noise_from_white(config, losses):
-    """Two 4 s simulated figure-eights, one with white pixel noise and one with the noise of
-    each track correlated over 8 frames: the NLL (the program `tune` runs) is lower at the
-    correlation length the tracks were drawn with than at the other, and its gradient at
-    ``tau_pixel`` 1 frame points toward it (up for the correlated tracks, down for the white)."""
-    traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
-    value_and_grad = tuning._value_and_grad(losses[1], FREE)
-    nll = {}
-    for truth in (0.0, 8.0):
-        sim = sequence.simulate(traj, config, seed=3, duration_s=4.0, prior_biases=True,
-                                tau_pixel=truth)
-        batch = tuning.batch_data([tuning.prepared(sequence.track_sequence(sim), sim.truth,
-                                                   config).data])
-        for tau in (0.01, 1.0, 8.0):
-            value, grad = value_and_grad(log_noise(config.noise._replace(tau_pixel=tau)), batch)
-            nll[truth, tau] = (float(value), float(grad.tau_pixel))
-    print("\n" + "\n".join(f"drawn tau {k[0]:g}, model tau {k[1]:g}: NLL {v[0]:.4f}, "
-                           f"d/dlog tau {v[1]:.4g}" for k, v in nll.items()))
-    assert nll[0.0, 0.01][0] < nll[0.0, 8.0][0] and nll[8.0, 8.0][0] < nll[8.0, 0.01][0]
-    assert nll[0.0, 1.0][1] > 0 > nll[8.0, 1.0][1]
