@@ -60,6 +60,8 @@ filter:
   gate: hard                # an MSCKF feature beyond the 95 % chi-square quantile: hard
                             # (rejected) or huber (down-weighted); hard is more accurate here
   max_slam_features: 25     # long tracks kept as landmarks in the state (0: MSCKF only)
+  correlated_tracks: false  # a track's pixel error correlated over noise.tau_pixel frames
+                            # (false: white; fits EqVIO's real tracks, not ours on rendered)
   zupt_max_disparity_px: 0.5   # px; a still frame needs this image motion at most, and
   zupt_window_s: 0.2           # s   the IMU means over this window at rest (chi-square test,
   zupt_noise_multiplier: 20.0  #     noise densities x this; rotor vibration needs ~20)
@@ -73,6 +75,8 @@ noise:
   tau_gyro: 3600.0                   # s
   tau_accel: 3600.0                  # s
   pixel_noise: 1.0                   # px
+  tau_pixel: 20.0                    # frames, with filter.correlated_tracks: a track's
+                                     # pixel error correlates over this many frames
   init_sigma_attitude: 0.01          # rad
   init_sigma_velocity: 0.05          # m/s
   init_sigma_position: 0.01          # m

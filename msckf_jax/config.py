@@ -33,6 +33,8 @@ class NoiseParams(NamedTuple):
     tau_gyro: float  # s, correlation time of the gyro drift (eq 8)
     tau_accel: float  # s, correlation time of the accel bias (eq 8)
     pixel_noise: float  # px, std of a feature measurement
+    tau_pixel: float  # frames, correlation length of a track's pixel error: two observations
+    #                   of a track (or landmark) d frames apart correlate by exp(-d / tau_pixel)
     init_sigma_attitude: float  # rad, initial std of roll/pitch/yaw error
     init_sigma_velocity: float  # m/s
     init_sigma_position: float  # m
@@ -193,6 +195,8 @@ class FilterConfig:
     #            is "hard": rejected, or "huber": down-weighted (noise x sqrt(NIS / quantile));
     #            landmark observations are always gated hard
     max_slam_features: int  # L_max, landmarks kept in the state (SLAM features); 0: none
+    correlated_tracks: bool  # a track's pixel error correlated over noise.tau_pixel frames;
+    #                          false: white, and noise.tau_pixel unused
     zupt_max_disparity_px: float  # px, median feature motion below which a frame may be still
     zupt_window_s: float  # s, IMU samples before a frame that the zero-motion test averages
     zupt_noise_multiplier: float  # IMU noise densities times this in the zero-motion test

@@ -118,8 +118,9 @@ def _make_filter(camera, imu, ccfg, fcfg) -> Filter:
         state = record_observations(state, plan.slot, plan.xy, plan.seen)
         if L > 0:
             sigma2 = (noise.pixel_noise / focal) ** 2
-            state, used, nis = slam.update(state, plan.slot, plan.landmark_xy,
-                                           plan.landmark_seen, sigma2, fcfg.fej)
+            state, used, nis = slam.update(
+                state, plan.slot, plan.landmark_xy, plan.landmark_seen, sigma2, fcfg.fej,
+                noise.tau_pixel if fcfg.correlated_tracks else None)
             report = report._replace(slam_used=jnp.sum(used), slam_nis=nis,
                                      landmarks=jnp.sum(state.landmarks.valid))
         return state, report

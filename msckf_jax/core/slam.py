@@ -12,7 +12,9 @@ The life of a landmark, all on device with fixed slots and masks:
   ``F^-1 H_f^T (r - H_x dx - n)`` with ``F = H_f^T H_f``, is the point's error, so the point
   joins the state with the cross-covariance of that map and the noise ``s^2 F^-1`` (OpenVINS's
   ``StateHelper::initialize``, without a QR), its estimate shifted by the update's correction;
-- an EKF update with each frame's observation (`update`), chi-square gated per landmark;
+- an EKF update with each frame's observation (`update`), chi-square gated per landmark,
+  differenced against the landmark's last fused one where the track's error is correlated
+  (``filter.correlated_tracks``);
 - *re-anchoring* (`reanchor`) to the newest other clone before its anchor clone leaves the
   window: the parameters and their covariance rows change by the Jacobian of the change;
 - marginalization (`drop`) when its track ends: its rows and columns are removed.
@@ -32,7 +34,6 @@ from msckf_jax.core.state import (
     CLONE_DIM,
     LANDMARK_DIM,
     FilterState,
-    LandmarkMap,
     clone_index,
     clone_rows,
     landmark_rows,
@@ -195,8 +196,9 @@ def initialize(state: FilterState, points: PointInit, promote, promote_slot, fej
     def pick(x, old):
         return jnp.where(taken[:, None], x, old)
 
-    landmarks = LandmarkMap(pick(lam, lm.lam), pick(lam_fej, lm.lam_fej),
-                            jnp.where(taken, anchor, lm.anchor), lm.valid | taken)
+    landmarks = lm._replace(lam=pick(lam, lm.lam), lam_fej=pick(lam_fej, lm.lam_fej),
+                            anchor=jnp.where(taken, anchor, lm.anchor), valid=lm.valid | taken,
+                            last_frame=jnp.where(taken, -1, lm.last_frame))
     return state._replace(P=P, landmarks=landmarks)
 
 
@@ -244,9 +246,9 @@ def reanchor(state: FilterState, slot, fej: bool) -> FilterState:
     P = jax.lax.cond(jnp.any(keep), lambda P: replace_rows(
         P, transformed, jnp.repeat(keep, LANDMARK_DIM), jnp.zeros((LANDMARK_DIM * L,) * 2)),
         lambda P: P, state.P)
-    landmarks = LandmarkMap(jnp.where(keep[:, None], lam, lm.lam),
-                            jnp.where(keep[:, None], lam_fej, lm.lam_fej),
-                            jnp.where(keep, new, lm.anchor), lm.valid)
+    landmarks = lm._replace(lam=jnp.where(keep[:, None], lam, lm.lam),
+                            lam_fej=jnp.where(keep[:, None], lam_fej, lm.lam_fej),
+                            anchor=jnp.where(keep, new, lm.anchor))
     return drop(state._replace(P=P, landmarks=landmarks), move & ~exists)
 
 
@@ -273,13 +275,21 @@ def drop(state: FilterState, mask) -> FilterState:
     return state._replace(P=P, landmarks=lm._replace(valid=lm.valid & ~mask))
 
 
-def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
+def update(state: FilterState, slot, xy, seen, sigma2, fej: bool, tau_pixel=None):
     """EKF update with this frame's observations ``xy`` (L, 2) (normalized image units) of the
     landmarks where ``seen`` (L,), by the clone in window ``slot``; each observation gated at
     the 95 % chi-square (2 dof) quantile alone, always hard: a landmark stays in the state, so
     a down-weighted outlier (``filter.gate: huber``) would pull at it frame after frame (on
-    the real V1_01 tracks the replay diverged). Returns (state, used (L,) bool, the NIS of the
-    fused observations together)."""
+    the real V1_01 tracks the replay diverged).
+
+    With ``tau_pixel`` (frames; None: white) a track's pixel error is correlated over time
+    (`update.track_correlation`): ``e = a e_last + sqrt(1 - a^2) w`` with ``a = exp(-frames
+    since the last fused observation / tau_pixel)``, so each observation is fused differenced
+    against the landmark's last one, ``(z - a z_last) / sqrt(1 - a^2)``, whose error is white
+    and independent of every earlier one (its Jacobian has a fourth block, on the last
+    observation's clone). ``a = 0`` (none since the landmark's initialization, or its clone
+    gone): the observation as it is. Returns (state, used (L,) bool, the NIS of the fused
+    observations together)."""
     c, lm = state.clones, state.landmarks
     N, L = c.valid.shape[0], lm.valid.shape[0]
     active = lm.valid & seen
@@ -287,32 +297,46 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
     lam = jnp.where(lm.valid[:, None], lm.lam, jnp.array([0.0, 0.0, 1.0]))
     lam_fej = jnp.where(lm.valid[:, None], lm.lam_fej, jnp.array([0.0, 0.0, 1.0]))
     lm = lm._replace(anchor=jnp.where(lm.valid, lm.anchor, slot))
-    if fej:
-        q_fej, p_fej = first_estimates(c, state.calib)
-        blocks = jax.vmap(lambda z, x, a: landmark_blocks(
-            z, x, q_fej[a], p_fej[a], q_fej[slot], p_fej[slot]))(
-            xy, lam_fej, lm.anchor)
-        blocks = blocks._replace(r=jax.vmap(lambda z, x, a: landmark_residual(
-            z, x, c.q_nc[a], c.p_nc[a], c.q_nc[slot], c.p_nc[slot]))(xy, lam, lm.anchor))
-    else:
-        blocks = jax.vmap(lambda z, x, a: landmark_blocks(
-            z, x, c.q_nc[a], c.p_nc[a], c.q_nc[slot], c.p_nc[slot]))(xy, lam, lm.anchor)
-    # each observation's Jacobian has three blocks: the observing clone, the anchor, the
-    # landmark; H P and H P H^T are gathered from those rows and columns of P
+    q_lin, p_lin = first_estimates(c, state.calib) if fej else (c.q_nc, c.p_nc)
+    x_lin = lam_fej if fej else lam
+
+    def blocks_at(z, s):  # each landmark's blocks seen at ``z`` by the clones ``s`` (L,)
+        blocks = jax.vmap(lambda z, x, a, s: landmark_blocks(
+            z, x, q_lin[a], p_lin[a], q_lin[s], p_lin[s]))(z, x_lin, lm.anchor, s)
+        if fej:
+            blocks = blocks._replace(r=jax.vmap(lambda z, x, a, s: landmark_residual(
+                z, x, c.q_nc[a], c.p_nc[a], c.q_nc[s], c.p_nc[s]))(z, lam, lm.anchor, s))
+        return blocks
+
+    b = blocks_at(xy, jnp.full(L, slot))
+    r, H_c, H_A, H_lam = b.r, b.H_c, b.H_A, b.H_lam
+    # each observation's Jacobian has three blocks (the observing clone, the anchor, the
+    # landmark) and, differenced, a fourth (the last observation's clone); H P and H P H^T
+    # are gathered from those rows and columns of P
     P = state.P
     n = P.shape[0]
     rows_c = _clone_state_rows(slot)  # (6,)
-    rows_A = _clone_state_rows(lm.anchor)  # (L, 6)
-    rows_l = _landmark_state_rows(N, L)  # (L, 3)
-    HP = (jnp.einsum("lkc,cn->lkn", blocks.H_c, P[rows_c])
-          + jnp.einsum("lkc,lcn->lkn", blocks.H_A, P[rows_A])
-          + jnp.einsum("lkc,lcn->lkn", blocks.H_lam, P[rows_l]))  # (L, 2, n)
-    S = (jnp.einsum("lkc,mjc->lkmj", HP[:, :, rows_c], blocks.H_c)
-         + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_A], blocks.H_A)
-         + jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows_l], blocks.H_lam))  # (L, 2, L, 2)
+    per_landmark = [(H_A, _clone_state_rows(lm.anchor)), (H_lam, _landmark_state_rows(N, L))]
+    if tau_pixel is not None:
+        last = jnp.where(lm.last_frame >= 0, lm.last_slot, slot)
+        has_last = ((lm.last_frame >= 0) & c.valid[last] & (c.frame[last] == lm.last_frame)
+                    & (last != slot))
+        lag = jnp.where(has_last, c.frame[slot] - lm.last_frame, 1).astype(P.dtype)
+        a = jnp.where(has_last, jnp.exp(-lag / tau_pixel), 0.0)[:, None, None]
+        scale = 1.0 / jnp.sqrt(1.0 - a**2)
+        then = blocks_at(lm.last_xy, last)
+        r = (scale * (r[:, :, None] - a * then.r[:, :, None]))[:, :, 0]
+        H_c = scale * H_c
+        per_landmark = [(scale * (H - a * H_then), rows) for (H, rows), H_then in
+                        zip(per_landmark, (then.H_A, then.H_lam))]
+        per_landmark.append((-scale * a * then.H_c, _clone_state_rows(last)))
+    HP = jnp.einsum("lkc,cn->lkn", H_c, P[rows_c]) + sum(
+        jnp.einsum("lkc,lcn->lkn", H, P[rows]) for H, rows in per_landmark)  # (L, 2, n)
+    S = jnp.einsum("lkc,mjc->lkmj", HP[:, :, rows_c], H_c) + sum(
+        jnp.einsum("lkmc,mjc->lkmj", HP[:, :, rows], H) for H, rows in per_landmark)
     S_own = jnp.einsum("lklj->lkj", S) + sigma2 * jnp.eye(2)
     S_own_inv = jax.vmap(inv_spd)(S_own)
-    nis = jnp.einsum("lk,lkj,lj->l", blocks.r, S_own_inv, blocks.r)
+    nis = jnp.einsum("lk,lkj,lj->l", r, S_own_inv, r)
     threshold = chi2_quantile_95(2)
     used = active & (nis < threshold)
 
@@ -320,10 +344,10 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
         w = used.astype(P.dtype)
         HP_w = (HP * w[:, None, None]).reshape(2 * L, n)
         S_w = (S * w[:, None, None, None] * w[None, None, :, None]).reshape(2 * L, 2 * L)
-        r = (blocks.r * w[:, None]).reshape(2 * L)
+        r_w = (r * w[:, None]).reshape(2 * L)
         # S = C C^T; with W = C^-1 H P and u = C^-1 r: K H P = W^T W, K r = W^T u
         C = jnp.linalg.cholesky(S_w + sigma2 * jnp.eye(2 * L))
-        Wu = jax.scipy.linalg.solve_triangular(C, jnp.concatenate([HP_w, r[:, None]], axis=1),
+        Wu = jax.scipy.linalg.solve_triangular(C, jnp.concatenate([HP_w, r_w[:, None]], axis=1),
                                                lower=True)
         W, u = Wu[:, :n], Wu[:, n]
         P_new = P - W.T @ W
@@ -332,4 +356,10 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool):
 
     state, nis_joint = jax.lax.cond(jnp.any(used), fuse,
                                     lambda s: (s, jnp.zeros((), P.dtype)), state)
+    if tau_pixel is not None:
+        kept = state.landmarks
+        state = state._replace(landmarks=kept._replace(
+            last_xy=jnp.where(used[:, None], xy, kept.last_xy),
+            last_slot=jnp.where(used, slot, kept.last_slot),
+            last_frame=jnp.where(used, c.frame[slot], kept.last_frame)))
     return state, used, nis_joint

@@ -73,6 +73,9 @@ class LandmarkMap(NamedTuple):
     lam_fej: jnp.ndarray  # (L, 3) first estimate of lam, relative to the anchor's first estimate
     anchor: jnp.ndarray  # (L,) int, window slot of the anchor clone
     valid: jnp.ndarray  # (L,) bool
+    last_xy: jnp.ndarray  # (L, 2) the last fused re-observation (normalized image units)
+    last_slot: jnp.ndarray  # (L,) int, window slot of the clone that made it
+    last_frame: jnp.ndarray  # (L,) int, that clone's frame index (-1: none since initialized)
 
 
 class Calibration(NamedTuple):
@@ -221,7 +224,9 @@ def empty_landmarks(max_landmarks: int) -> LandmarkMap:
     """A map with every landmark slot empty (placeholder points at unit inverse depth)."""
     lam = jnp.tile(jnp.array([0.0, 0.0, 1.0]), (max_landmarks, 1))
     return LandmarkMap(lam, lam, jnp.zeros(max_landmarks, dtype=jnp.int32),
-                       jnp.zeros(max_landmarks, dtype=bool))
+                       jnp.zeros(max_landmarks, dtype=bool), jnp.zeros((max_landmarks, 2)),
+                       jnp.zeros(max_landmarks, dtype=jnp.int32),
+                       jnp.full(max_landmarks, -1, dtype=jnp.int32))
 
 
 def initial_covariance(noise, max_clones: int, max_landmarks: int = 0,

@@ -13,6 +13,17 @@ in the window's 6N dimensions alone (`_information_update`). Because each ``H_x`
 diagonal over clones, ``H0^T H0 = H_x^T H_x - (H_f^T H_x)^T F^-1 (H_f^T H_x)`` with
 ``F = H_f^T H_f`` (3x3): the diagonal blocks per feature, the rank-3 terms of all features in
 one product (`projected_information`). No QR; why: see `linalg`.
+
+A track's pixel error may be correlated over time (``filter.correlated_tracks``, over
+``noise.tau_pixel`` frames: observations d frames apart correlate by ``exp(-d / tau_pixel)``,
+`TrackCorrelation`): each feature's rows are then whitened before the projection
+(`_null_space_terms`), the generalized least squares of that covariance, exactly; a whitened
+row has blocks on its clone and on the track's previous observation's, so the information
+gains the blocks between them. Off by default (white; the program as without it). Measured:
+on the shipped real V1_01 tracks the innovations' likelihood is far higher with a correlation
+(-57.2 nats per frame at 50 frames and 1 px against -49.3 white) and the replay at 50 frames
+0.0154 m against 0.0169 m white; on ten rendered 40 s flights through this frontend the mean
+ATE is 0.0096 m at 50 frames against 0.0073 m white, hence off.
 """
 
 import math
@@ -159,59 +170,135 @@ def feature_blocks(p_f_n, xy, obs, q_nc, p_nc) -> FeatureBlocks:
     return FeatureBlocks(r, H_c, H_dp * m[:, None, None])
 
 
+class TrackCorrelation(NamedTuple):
+    """The exponential correlation of one track's pixel error over time: observation ``i`` and
+    the track's previous one, in slot ``pred[i]``, correlate by ``a[i]`` (0 for the first)."""
+
+    pred: jnp.ndarray  # (N,) int, slot of the track's previous observation (any where none)
+    succ: jnp.ndarray  # (N,) int, slot of its next observation (any where none)
+    a: jnp.ndarray  # (N,) ``exp(-frames apart / tau_pixel)``, 0 where no previous observation
+    has_succ: jnp.ndarray  # (N,) bool, a next observation exists
+
+
+def track_correlation(obs, frame, tau_pixel) -> TrackCorrelation:
+    """`TrackCorrelation` of a track seen in the slots ``obs`` (N,) of clones of frame indices
+    ``frame`` (N,), its error correlated as ``exp(-|frames apart| / tau_pixel)`` (frames)."""
+    earlier = obs[None, :] & (frame[None, :] < frame[:, None])
+    pred = jnp.argmax(jnp.where(earlier, frame[None, :], -1), axis=1)
+    later = earlier.T & obs[None, :]  # later[i, j]: j observed after observed i
+    succ = jnp.argmin(jnp.where(later, frame[None, :], jnp.iinfo(frame.dtype).max), axis=1)
+    has = obs & jnp.any(earlier, axis=1)
+    lag = jnp.where(has, frame - frame[pred], 1).astype(jnp.float64)
+    return TrackCorrelation(pred, succ, jnp.where(has, jnp.exp(-lag / tau_pixel), 0.0),
+                            jnp.any(later, axis=1))
+
+
 class NullSpaceTerms(NamedTuple):
     """One feature's null-space-projected measurement, in the pieces its information is
     summed from (`projected_information`)."""
 
-    HtH: jnp.ndarray  # (N, 6, 6) each clone's ``H_c^T H_c``
+    HtH: jnp.ndarray  # (N, 6, 6) each clone's diagonal block of ``H_x^T H_x``
+    cross: jnp.ndarray | None  # (N, 6, 6) the block of ``H_x^T H_x`` between clone i and
+    #                            ``pred[i]`` (None: white)
+    pred: jnp.ndarray | None  # (N, N) one-hot of `TrackCorrelation.pred` (None: white)
     B: jnp.ndarray  # (3, 6N) ``H_f^T H_x``
     F_inv: jnp.ndarray  # (3, 3) ``(H_f^T H_f)^-1``
     gain: jnp.ndarray  # (3, 6N) ``F^-1 B``: d point error / d clone errors
     vec: jnp.ndarray  # (6N,) projected information vector ``H0^T r0``
     nis: jnp.ndarray  # () NIS of the projected residual
-    logdet: jnp.ndarray  # () log det S0
+    logdet: jnp.ndarray  # () log det S0, of the track's own (correlated) noise
 
 
-def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2) -> NullSpaceTerms:
+def _null_space_terms(blocks: FeatureBlocks, P_cc, sigma2, corr: TrackCorrelation | None = None
+                      ) -> NullSpaceTerms:
     """`NullSpaceTerms` of one feature: the pieces of its projected information
     ``H0^T H0 = H_x^T H_x - B^T F^-1 B`` (``F = H_f^T H_f``, ``B = H_f^T H_x``), ``H0^T r0``,
-    the NIS and log det S0.
+    the NIS and log det S0, of its rows whitened for the correlation ``corr`` (None: white,
+    the rows as they are).
 
-    The projector on the left null space of ``H_f`` is ``Pi = I - U H_f^T = V V^T`` with
-    ``U = H_f F^-1``. The gate uses ``S = Pi H_x P H_x^T Pi + s^2 I`` (2N square), whose
-    inverse is ``V S0^-1 V^T + (I - Pi) / s^2``: hence ``(Pi r)^T S^-1 (Pi r) = r0^T S0^-1
-    r0`` and ``log det S = log det S0 + 3 log s^2``. ``Pi X Pi`` is formed as the rank-3
-    corrections of ``X = H_x P H_x^T``, not as two (2N)^3 products. S0 is (2N - 3) square:
-    the rows of unobserved slots add ``sigma2`` eigenvalues to it.
+    Whitening: the track's error ``e_i = a_i e_pred(i) + sqrt(1 - a_i^2) w_i`` (an exponential
+    correlation over time, ``w`` white of variance ``s^2``) is white after
+    ``(e_i - a_i e_pred(i)) / sqrt(1 - a_i^2)``, applied to ``r``, ``H_f`` and ``H_x`` alike:
+    a whitened row has the blocks ``D_i`` on clone i and ``E_i`` on clone ``pred(i)``.
+    The projector on the left null space of the whitened
+    ``H_f`` is ``Pi = I - U H_f^T = V V^T`` with ``U = H_f F^-1``. The gate uses ``S = Pi H_x P
+    H_x^T Pi + s^2 I`` (2N square), whose inverse is ``V S0^-1 V^T + (I - Pi) / s^2``: hence
+    ``(Pi r)^T S^-1 (Pi r) = r0^T S0^-1 r0`` and ``log det S = log det S0 + 3 log s^2``.
+    ``Pi X Pi`` is formed as the rank-3 corrections of ``X = H_x P H_x^T``, not as two (2N)^3
+    products. S0 is (2N - 3) square: the rows of unobserved slots add ``sigma2`` eigenvalues to
+    it. The log det returned is the restricted likelihood's, comparable across correlations:
+    ``log det S0 + log det F_w - log det F - 2 log det W`` (``W``: the whitening, ``F_w`` of the
+    whitened ``H_f``).
     """
     N = blocks.r.shape[0]
-    H_f = blocks.H_f.reshape(2 * N, 3)
-    H_c, r = blocks.H_c, blocks.r.reshape(2 * N)
-    F_inv = inv_spd(H_f.T @ H_f)
-    # B = H_f^T H_x (3 x 6N): clone i's block is H_f[2i:2i+2]^T H_c[i]
-    B = jnp.einsum("ika,ikb->aib", blocks.H_f, H_c).reshape(3, CLONE_DIM * N)
-    HtH = jnp.einsum("ika,ikb->iab", H_c, H_c)
-    Htr = jnp.einsum("ika,ik->ia", H_c, blocks.r).reshape(CLONE_DIM * N)
+    white = corr is None
+    if white:
+        def whiten(x):
+            return x
+
+        G = blocks.H_c  # each row's block on its clone
+    else:
+        p, a = corr.pred, corr.a
+        s = 1.0 / jnp.sqrt(1.0 - a**2)
+
+        def whiten(x):  # the whitening W of rows (N, 2, ...), each slot's by its pred(i)'s
+            sa = (s * a).reshape((N,) + (1,) * (x.ndim - 1))
+            return s.reshape(sa.shape) * x - sa * x[p]
+
+        # each whitened row's blocks [D_i, E_i] on the clones (i, pred(i))
+        G = jnp.concatenate([s[:, None, None] * blocks.H_c,
+                             -(s * a)[:, None, None] * blocks.H_c[p]], axis=-1)
+    r = whiten(blocks.r).reshape(2 * N)
+    H_fw = whiten(blocks.H_f)
+    H_f = H_fw.reshape(2 * N, 3)
+    F_inv, logdet_f = inv_logdet_spd(H_f.T @ H_f)
+    # the blocks' products with themselves, H_f and r in one go
+    GtG = jnp.einsum("ika,ikb->iab", G, G)
+    GtH = jnp.einsum("ika,ikb->iab", G, jnp.concatenate([H_fw, r.reshape(N, 2, 1)], -1))
+    HtH, own, cross, pred = GtG[:, :6, :6], GtH[:, :6], None, None
+    if not white:
+        def to_pred(x):  # rows' terms (N, ...) on their pred(i) slot: each slot's successor's
+            return jnp.where(corr.has_succ.reshape((N,) + (1,) * (x.ndim - 1)), x[corr.succ],
+                             0.0)
+
+        HtH, own = HtH + to_pred(GtG[:, 6:, 6:]), own + to_pred(GtH[:, 6:])
+        cross, pred = GtG[:, :6, 6:], jax.nn.one_hot(p, N, dtype=blocks.r.dtype)
+    # own (N, 6, 4): B^T and H_x^T r per clone; B = H_f^T H_x (3 x 6N)
+    B = jnp.transpose(own[:, :, :3], (2, 0, 1)).reshape(3, CLONE_DIM * N)
+    Htr = own[:, :, 3].reshape(CLONE_DIM * N)
     gain = F_inv @ B
     vec = Htr - gain.T @ (H_f.T @ r)
-    # X = H_x P H_x^T from the 2x6 blocks, then Pi X Pi = X - U Y^T - Y U^T + U (H_f^T Y) U^T
+    # X = H_x P H_x^T of the whitened rows: W X0 W^T, X0 that of the rows as they are (from
+    # their 2x6 blocks), then Pi X Pi = X - U Y^T - Y U^T + U (H_f^T Y) U^T
     P_blocks = P_cc.reshape(N, CLONE_DIM, N, CLONE_DIM)
-    X = jnp.einsum("iab,ibjc,jdc->iajd", H_c, P_blocks, H_c).reshape(2 * N, 2 * N)
+    X = jnp.einsum("iab,ibjc,jdc->iajd", blocks.H_c, P_blocks, blocks.H_c)
+    if not white:
+        X = jnp.swapaxes(whiten(jnp.swapaxes(whiten(X), 0, 2)), 0, 2)
+    X = X.reshape(2 * N, 2 * N)
     U = H_f @ F_inv
     Y = X @ H_f
     S = X - U @ Y.T - Y @ U.T + U @ (H_f.T @ Y) @ U.T + sigma2 * jnp.eye(2 * N)
     nis, logdet = spd_quadratic_logdet(0.5 * (S + S.T), r - U @ (H_f.T @ r))
-    return NullSpaceTerms(HtH, B, F_inv, gain, vec, nis, logdet - 3 * jnp.log(sigma2))
+    logdet = logdet - 3 * jnp.log(sigma2)
+    if not white:
+        H_f0 = blocks.H_f.reshape(2 * N, 3)
+        logdet = (logdet + logdet_f - inv_logdet_spd(H_f0.T @ H_f0)[1]
+                  - 4 * jnp.sum(jnp.log(s)))
+    return NullSpaceTerms(HtH, cross, pred, B, F_inv, gain, vec, nis, logdet)
 
 
 def projected_information(terms: NullSpaceTerms, weight):
     """``sum_k weight_k H0_k^T H0_k`` (6N x 6N) of features ``k`` (`NullSpaceTerms` with a
-    leading axis K; ``weight`` (K,)): the clones' diagonal blocks less one (6N x 3K) by
-    (3K x 6N) product of the ``B`` and the gains."""
+    leading axis K; ``weight`` (K,)): the clones' diagonal blocks and, for correlated tracks,
+    those between each clone and its predecessor in a track, less one (6N x 3K) by (3K x 6N)
+    product of the ``B`` and the gains."""
     N = terms.HtH.shape[1]
-    diagonal = jnp.einsum("k,kiab,ij->iajb", weight, terms.HtH, jnp.eye(N)).reshape(
-        CLONE_DIM * N, CLONE_DIM * N)
-    return diagonal - jnp.einsum("k,kai,kaj->ij", weight, terms.B, terms.gain)
+    n = CLONE_DIM * N
+    info = jnp.einsum("k,kiab,ij->iajb", weight, terms.HtH, jnp.eye(N)).reshape(n, n)
+    if terms.cross is not None:
+        off = jnp.einsum("k,kiab,kij->iajb", weight, terms.cross, terms.pred).reshape(n, n)
+        info = info + off + off.T
+    return info - jnp.einsum("k,kai,kaj->ij", weight, terms.B, terms.gain)
 
 
 class _Rows(NamedTuple):
@@ -225,8 +312,8 @@ class _Rows(NamedTuple):
     b_c: jnp.ndarray  # (6N,) and information vector
 
 
-def _feature_rows(state: FilterState, rows, row_valid, P_cc, poses_lin, sigma2, fcfg,
-                  max_error) -> _Rows:
+def _feature_rows(state: FilterState, rows, row_valid, P_cc, poses_lin, sigma2, tau_pixel,
+                  fcfg, max_error) -> _Rows:
     """Triangulation, null-space terms, gate and robust weight of the table rows ``rows``
     where ``row_valid``, all against the prior ``P_cc`` (so that blocks of rows are
     independent); ``poses_lin``: the clones' poses the Jacobians are taken at."""
@@ -247,9 +334,13 @@ def _feature_rows(state: FilterState, rows, row_valid, P_cc, poses_lin, sigma2, 
     # give it a full-rank stand-in; its weight, NIS and log det are masked, so no result changes
     stand_in = jnp.zeros(blocks.H_f.shape[1:]).at[0, :, :2].set(jnp.eye(2)).at[1, 0, 2].set(1.0)
     blocks = blocks._replace(H_f=jnp.where(usable[:, None, None, None], blocks.H_f, stand_in))
-    terms = jax.vmap(lambda b: _null_space_terms(b, P_cc, sigma2))(blocks)
+    corr = (jax.vmap(lambda o: track_correlation(o, c.frame, tau_pixel))(obs)
+            if fcfg.correlated_tracks else None)
+    terms = jax.vmap(lambda b, k: _null_space_terms(b, P_cc, sigma2, k))(blocks, corr)
     # a feature with no parallax at the Jacobians' poses (the first estimates, with FEJ) has a
-    # singular F: unusable, its terms zeroed (a weight of 0 times NaN reaches every sum)
+    # singular F: unusable, its terms zeroed (a weight of 0 times NaN reaches every sum); the
+    # trace of the rows' F times that of the whitened one's inverse, within (1 + a) / (1 - a)
+    # of the whitened F's condition
     trace_F = jnp.sum(blocks.H_f * blocks.H_f, axis=(1, 2, 3))
     posed = (trace_F * jnp.trace(terms.F_inv, axis1=1, axis2=2) < MAX_CONDITION) & jnp.isfinite(
         terms.nis + terms.logdet)
@@ -293,7 +384,8 @@ def msckf_update(state: FilterState, rows, row_valid, noise, fcfg, pixel_focal):
     def block(i):
         return _feature_rows(state, jax.lax.dynamic_slice_in_dim(rows, i * size, size),
                              jax.lax.dynamic_slice_in_dim(row_valid, i * size, size), P_cc,
-                             poses_lin, sigma2, fcfg, fcfg.max_reprojection_px / pixel_focal)
+                             poses_lin, sigma2, noise.tau_pixel, fcfg,
+                             fcfg.max_reprojection_px / pixel_focal)
 
     def per_row(found: _Rows):
         return found.report, found.p_f_n, found.gain, found.F_inv

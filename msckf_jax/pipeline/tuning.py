@@ -37,7 +37,17 @@ propagation, triangulation, projection and update:
   estimated poses the rest looks more like pose error than like pixel noise, most likely
   why the NLL prefers a larger IMU noise and a smaller pixel noise. (A joint NLL of each
   frame's features, correlated through the clones, was within 0.2 nats per frame of this
-  one and ended at the same pixel noise.)
+  one and ended at the same pixel noise.) With that drift modelled, each track's error
+  correlated over ``noise.tau_pixel`` frames (``filter.correlated_tracks``,
+  `msckf_jax.core.update`), the innovations are far likelier and the NLL's minimum in the
+  pixel noise moves to 1-1.5 px (the whole 30 s from the ground truth at the datasheet's IMU
+  noise: -57.2 / -58.1 nats per frame at 1 / 1.5 px and 50 frames, replays 0.0154 / 0.0182
+  m; white: -51.4 at 0.5 px, replay 0.435 m). Yet the NLL still prefers about 10x the
+  datasheet's IMU noise (by 0.5 nats per frame; the replay 2x worse): from every value 10x,
+  with ``tau_pixel`` started at 1 frame, `tune` ends at 0.0617 m on the whole tracks (3.7x
+  the datasheet's; white, 0.0768 m, 4.5x), at 6.4 frames, 0.53 px and the IMU noise 6-16x.
+  Counting the landmarks' re-observations too (differenced, as the filter fuses them):
+  0.199 m held out.
 
 The replay a loss differentiates runs the configuration with ``filter.gate: huber``
 (`differentiable`): a feature beyond the 95 % quantile is down-weighted, not dropped, so the
@@ -50,7 +60,7 @@ filter is lost, and neither loss improved on its start in 60 steps.)
 
 Start state and covariance: a replay starts from the ground-truth state at its first frame
 (`prepared`; the filter's own static start without ground truth) with the initial covariance
-of the ``init_sigma_*`` parameters, which are tuned with the rest (all 13 leaves by default).
+of the ``init_sigma_*`` parameters, which are tuned with the rest (all 14 leaves by default).
 Tuned from a ground-truth start they shrink toward that start's (zero) error; were they held
 at the datasheet's, a larger process noise would compensate for the too-wide prior.
 

@@ -77,6 +77,21 @@ def random_image_points(rng, n, camera: CameraConfig) -> np.ndarray:
     return (uv - [cu, cv]) / [fu, fv]
 
 
+def correlated_along_tracks(w, obs_frame, obs_id, tau_pixel):
+    """Unit-variance noise (n, 2) from white ``w`` (n, 2), correlated along each track (the
+    observations of one ``obs_id``, in frame order) as ``exp(-frames apart / tau_pixel)``:
+    ``e_k = a e_prev + sqrt(1 - a^2) w_k``; ``tau_pixel`` 0: ``w`` itself."""
+    if tau_pixel <= 0:
+        return w
+    e = np.array(w, dtype=np.float64)
+    order = np.lexsort((obs_frame, obs_id))
+    for prev, k in zip(order[:-1], order[1:]):
+        if obs_id[prev] == obs_id[k]:
+            a = np.exp(-(obs_frame[k] - obs_frame[prev]) / tau_pixel)
+            e[k] = a * e[prev] + np.sqrt(1.0 - a * a) * w[k]
+    return e
+
+
 def simulate_tracks(
     traj: Trajectory,
     t_frame,
@@ -88,12 +103,15 @@ def simulate_tracks(
     max_features=40,
     track_length=(5, 30),
     min_depth_m=0.2,
+    tau_pixel=0.0,
 ) -> FeatureTracks:
     """Feature tracks of ``landmarks_p_n`` (L, 3) seen along ``traj`` at frame times ``t_frame``.
 
     ``max_features``: target number of tracks per frame; ``track_length``: inclusive range
     (frames) from which each track's maximum length is drawn; ``outlier_rate``: probability
     that an observation is replaced by a random image point. ``rng``: Generator or seed.
+    ``tau_pixel`` (frames): the pixel noise of a track correlated as ``exp(-frames apart /
+    tau_pixel)`` (`correlated_along_tracks`; 0: white).
     """
     rng = np.random.default_rng(rng)
     landmarks_p_n = np.asarray(landmarks_p_n, dtype=np.float64)
@@ -124,13 +142,15 @@ def simulate_tracks(
         xys.append(xy[active_lm])
     obs_xy = np.concatenate(xys)
     fu, fv, _, _ = camera.intrinsics
-    obs_xy = obs_xy + rng.normal(size=obs_xy.shape) * pixel_noise_px / np.array([fu, fv])
+    obs_frame, obs_id = np.concatenate(frames), np.concatenate(ids)
+    unit = correlated_along_tracks(rng.normal(size=obs_xy.shape), obs_frame, obs_id, tau_pixel)
+    obs_xy = obs_xy + unit * pixel_noise_px / np.array([fu, fv])
     outlier = rng.random(len(obs_xy)) < outlier_rate
     obs_xy[outlier] = random_image_points(rng, int(outlier.sum()), camera)
     return FeatureTracks(
         t=t_frame,
-        obs_frame=np.concatenate(frames),
-        obs_id=np.concatenate(ids),
+        obs_frame=obs_frame,
+        obs_id=obs_id,
         obs_xy=obs_xy,
         obs_outlier=outlier,
         track_landmark=np.asarray(track_landmark, dtype=np.int64),

@@ -75,6 +75,7 @@ def simulate(
     max_features=40,
     track_length=(5, 30),
     vibration=(0.0, 0.0),
+    tau_pixel=0.0,
 ) -> Simulation:
     """Simulate IMU (at ``config.imu.rate_hz``) and feature tracks along ``traj``.
 
@@ -85,7 +86,8 @@ def simulate(
     noise (outliers still as ``outlier_rate``). ``prior_biases``: draw the initial biases from
     the filter's prior (``config.noise.init_sigma_gyro_drift`` / ``init_sigma_accel_bias``),
     else they start at zero. ``vibration``: per-sample std of rotor-like IMU vibration (rad/s,
-    m/s^2), see `imu.rotor_vibration`.
+    m/s^2), see `imu.rotor_vibration`. ``tau_pixel`` (frames): the pixel noise correlated along
+    each track (`features.correlated_along_tracks`; 0: white).
     """
     map_seed, imu_seed, track_seed = np.random.SeedSequence(seed).spawn(3)
     t0, t1 = time_span(traj)
@@ -106,12 +108,13 @@ def simulate(
     tracks = simulate_tracks(
         traj, t_frame, landmarks_p_n, config.camera, np.random.default_rng(track_seed),
         pixel_noise_px=pixel_noise_px, outlier_rate=outlier_rate, max_features=max_features,
-        track_length=track_length,
+        track_length=track_length, tau_pixel=tau_pixel,
     )
     settings = {
         "seed": seed, "camera_rate_hz": camera_rate_hz, "imu_rate_hz": config.imu.rate_hz,
         "pixel_noise_px": pixel_noise_px, "outlier_rate": outlier_rate, "noiseless": noiseless,
         "prior_biases": prior_biases, "max_features": max_features,
         "track_length": f"{track_length[0]}-{track_length[1]}", "vibration": list(vibration),
+        "tau_pixel": tau_pixel,
     }
     return Simulation(imu, tracks, truth_at(traj, imu, t_frame), traj.epoch_ns, settings)

@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from msckf_jax.core.linalg import inv_logdet_spd, inv_spd, spd_quadratic_logdet
-from msckf_jax.core.update import FeatureBlocks, _null_space_terms, projected_information
+from msckf_jax.core.update import (
+    FeatureBlocks,
+    _null_space_terms,
+    projected_information,
+    track_correlation,
+)
 from tests.helpers import null_space_rows
 
 
@@ -74,3 +79,59 @@ def test_null_space_terms_equal_the_qr_construction(spread):
         err = np.max(np.abs(np.asarray(a) - b)) / np.max(np.abs(b))
         print(f"{name} spread {spread:g}: relative error {err:.2e}")
         assert err < tol, (name, err)
+
+
+def test_correlated_track_terms_equal_generalized_least_squares():
+    """A track seen in 6 of 8 slots whose frames are out of slot order (a ring buffer), its
+    error exponentially correlated (``exp(-|frames apart| / tau)``): the whitened terms equal
+    the generalized least squares of the dense covariance ``s^2 exp(-|f_k - f_l| / tau)``:
+    projected information ``s^2 H_x^T Q_e H_x``, ``Q_e = C^-1 - C^-1 H_f (H_f^T C^-1 H_f)^-1
+    H_f^T C^-1``, the point's gain, the NIS of the innovation covariance, and the restricted
+    likelihood's log det ``log det S + log det (H_f^T S^-1 H_f) - log det (H_f^T H_f)``."""
+    rng = np.random.default_rng(4)
+    N, tau, sigma2 = 8, 2.5, (1.2 / 458.0) ** 2
+    seen = np.array([1, 1, 0, 1, 1, 1, 0, 1], bool)
+    frame = jnp.array([5, 2, 11, 0, 7, 3, 1, 4])
+    m = seen[:, None, None]
+    blocks = FeatureBlocks(rng.normal(size=(N, 2)) * 1e-3 * seen[:, None],
+                           rng.normal(size=(N, 2, 6)) * m, rng.normal(size=(N, 2, 3)) * m)
+    B = rng.normal(size=(6 * N, 6 * N))
+    P_cc = 1e-4 * B @ B.T / N
+    corr = track_correlation(jnp.asarray(seen), frame, tau)
+    # slot 1 (frame 2) follows slot 3 (frame 0), slot 7 (frame 4) slot 5 (frame 3), 3 none
+    assert int(corr.pred[1]) == 3 and int(corr.pred[7]) == 5 and int(corr.pred[4]) == 0
+    assert float(corr.a[3]) == 0.0 and abs(float(corr.a[4]) - np.exp(-2 / tau)) < 1e-15
+    terms = jax.jit(_null_space_terms)(blocks, P_cc, sigma2, corr)
+    info = projected_information(jax.tree.map(lambda x: x[None], terms), jnp.ones(1))
+    # dense reference over the observed rows
+    idx = np.flatnonzero(seen)
+    f = np.asarray(frame)[idx]
+    C_e = sigma2 * np.kron(np.exp(-np.abs(f[:, None] - f[None, :]) / tau), np.eye(2))
+    H_x = np.zeros((2 * len(idx), 6 * N))
+    for k, i in enumerate(idx):
+        H_x[2 * k:2 * k + 2, 6 * i:6 * i + 6] = blocks.H_c[i]
+    H_f = np.asarray(blocks.H_f)[idx].reshape(-1, 3)
+    r = np.asarray(blocks.r)[idx].reshape(-1)
+
+    def projector(C):
+        C_inv = np.linalg.inv(C)
+        return C_inv - C_inv @ H_f @ np.linalg.solve(H_f.T @ C_inv @ H_f, H_f.T @ C_inv)
+
+    Q_e = projector(C_e)
+    S = H_x @ P_cc @ H_x.T + C_e
+    F_w = sigma2 * H_f.T @ np.linalg.solve(C_e, H_f)
+    ref = {"info": sigma2 * H_x.T @ Q_e @ H_x, "vec": sigma2 * H_x.T @ Q_e @ r,
+           "gain": np.linalg.solve(F_w, sigma2 * H_f.T @ np.linalg.solve(C_e, H_x)),
+           "nis": r @ projector(S) @ r,
+           "logdet": (np.linalg.slogdet(S)[1] - np.linalg.slogdet(H_f.T @ H_f)[1]
+                      + np.linalg.slogdet(H_f.T @ np.linalg.solve(S, H_f))[1])}
+    got = {"info": info, "vec": terms.vec, "gain": terms.gain, "nis": terms.nis,
+           # the unobserved slots' rows add sigma2 eigenvalues to S0
+           "logdet": terms.logdet - 2 * (N - len(idx)) * np.log(sigma2)}
+    for name in ref:
+        err = np.max(np.abs(np.asarray(got[name]) - ref[name])) / np.max(np.abs(ref[name]))
+        print(f"{name}: relative error {err:.2e}")
+        assert err < 1e-10, (name, err)
+    white = jax.jit(_null_space_terms)(blocks, P_cc, sigma2)
+    white_info = projected_information(jax.tree.map(lambda x: x[None], white), jnp.ones(1))
+    assert np.max(np.abs(white_info - info)) > 0.1 * np.max(np.abs(info))  # the model matters

@@ -272,6 +272,55 @@ def test_landmark_update_equals_kalman_and_gates_an_outlier(config):
                                                                           state.landmarks.lam)
 
 
+def test_a_re_observation_is_fused_differenced_against_the_last(config):
+    """The landmark was last fused from clone 2 (frame 2); clone 3 (frame 3) sees it, its
+    error correlated with the last one by ``a = exp(-1 / tau)``: the update equals the Kalman
+    update of ``(z - a z_last) / sqrt(1 - a^2)`` (Jacobian ``(H - a H_last) / sqrt(1 - a^2)``,
+    white noise), and the last observation becomes this one."""
+    rng = np.random.default_rng(8)
+    N, L, slot, tau = 5, 2, 3, 4.0
+    lam = jnp.array([0.1, 0.05, 0.3])
+    state = _with_landmark(config, rng, N, L, slot=0, anchor=1, lam=lam)
+    c = state.clones
+    assert [int(c.frame[k]) for k in (2, 3)] == [2, 3]
+    p_f = slam.anchored_to_point(lam, c.q_nc[1], c.p_nc[1])
+
+    def seen_by(k, offset_px):
+        p_c = quat_to_rot(c.q_nc[k]).T @ (p_f - c.p_nc[k])
+        return p_c[:2] / p_c[2] + offset_px / FOCAL
+
+    z_last, z = seen_by(2, 0.4), seen_by(slot, 0.5)
+    lm = state.landmarks
+    state = state._replace(landmarks=lm._replace(last_xy=lm.last_xy.at[0].set(z_last),
+                                                 last_slot=lm.last_slot.at[0].set(2),
+                                                 last_frame=lm.last_frame.at[0].set(2)))
+    sigma2 = (1.0 / FOCAL) ** 2
+    xy, seen = jnp.zeros((L, 2)).at[0].set(z), jnp.array([True, False])
+    out, used, nis = slam.update(state, slot, xy, seen, sigma2, fej=False, tau_pixel=tau)
+    a = np.exp(-1.0 / tau)
+    scale = 1.0 / np.sqrt(1.0 - a * a)
+    b_now = slam.landmark_blocks(z, lam, c.q_nc[1], c.p_nc[1], c.q_nc[slot], c.p_nc[slot])
+    b_then = slam.landmark_blocks(z_last, lam, c.q_nc[1], c.p_nc[1], c.q_nc[2], c.p_nc[2])
+    H_now, _, _, _ = _landmark_kalman(state, b_now, slot, sigma2)
+    H_then, _, _, _ = _landmark_kalman(state, b_then, 2, sigma2)
+    H = scale * (H_now - a * H_then)
+    r = scale * (np.asarray(b_now.r) - a * np.asarray(b_then.r))
+    P = np.asarray(state.P)
+    S = H @ P @ H.T + sigma2 * np.eye(2)
+    K = P @ H.T @ np.linalg.inv(S)
+    P_ref = P - K @ S @ K.T
+    assert bool(used[0])
+    assert np.abs(np.asarray(out.P) - P_ref).max() < 1e-10 * np.abs(P_ref).max()
+    assert abs(float(nis) - r @ np.linalg.solve(S, r)) < 1e-9 * float(nis)
+    n = P.shape[0]
+    lam_ref = np.asarray(lam) - (K @ r)[n - 3 * L:n - 3 * L + 3]
+    assert np.abs(np.asarray(out.landmarks.lam[0]) - lam_ref).max() < 1e-12
+    new = out.landmarks
+    assert np.array_equal(np.asarray(new.last_xy[0]), np.asarray(z))
+    assert (int(new.last_slot[0]), int(new.last_frame[0])) == (slot, 3)
+    assert int(new.last_frame[1]) == int(lm.last_frame[1])  # not seen: kept
+
+
 def test_drop_removes_the_rows(config):
     state = _with_landmark(config, np.random.default_rng(9), 4, 2, slot=1, anchor=0,
                            lam=jnp.array([0.0, 0.0, 0.5]))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from msckf_jax import cli
-from msckf_jax.config import NoiseParams, load_config, with_calibration
+from msckf_jax.config import NoiseParams, load_config, with_calibration, with_filter
 from msckf_jax.datasets import DEMO_GT
 from msckf_jax.datasets.tracks import write_tracks
 from msckf_jax.pipeline import tuning
@@ -69,7 +69,7 @@ def test_gradients_match_finite_differences(real_part, losses, loss_values, conf
     theta = log_noise(tuning.scaled(config.noise, NOISE_AND_SIGMA, factor))
     batch = tuning.batch_data([real_part])
     jac = np.stack([np.asarray(tuning._value_and_grad(loss, FREE)(theta, batch)[1])
-                    for loss in losses])  # (2 losses, 13)
+                    for loss in losses])  # (2 losses, 14)
     fd = np.zeros_like(jac)
     for i in range(len(NoiseParams._fields)):
         e = NoiseParams(*(STEP if j == i else 0.0 for j in range(len(NoiseParams._fields))))
@@ -86,7 +86,9 @@ def test_gradients_match_finite_differences(real_part, losses, loss_values, conf
     # relative 1e-4, with a floor of 1e-6 of the loss's largest gradient for the parameters
     # that barely matter (init_sigma_position: translation is unobservable)
     assert np.all(err <= 1e-4 * np.abs(jac) + 1e-6 * scale), err / (np.abs(jac) + 1e-300)
-    assert np.sum(np.abs(jac) > 1e-6 * scale) == 2 * 12  # all but init_sigma_position
+    # all but init_sigma_position, and tau_pixel: white tracks (filter.correlated_tracks off)
+    assert np.sum(np.abs(jac) > 1e-6 * scale) == 2 * (len(NoiseParams._fields) - 2)
+    assert np.all(jac[:, NoiseParams._fields.index("tau_pixel")] == 0.0)
 
 
 @pytest.mark.parametrize("factor", [0.1, 10.0])
@@ -234,3 +236,54 @@ def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, t
                      "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert np.isfinite(metrics["ate_rmse_m"]) and metrics["frames"] == len(part.frame_t)
+
+
+@pytest.fixture(scope="module")
+def correlated_nll(config):
+    """The NLL of the filter with correlated tracks (``filter.correlated_tracks``), and its
+    compiled value and gradient (every leaf tuned)."""
+    loss = tuning.loss_function("nll", with_filter(config, correlated_tracks=True))
+    return loss, tuning._value_and_grad(loss, FREE)
+
+
+def test_correlated_nll_gradient_matches_finite_differences(real_part, correlated_nll, config):
+    """The NLL's gradient with the tracks' error correlated over 5 frames, every noise and
+    sigma 0.3x: every leaf's against central differences, ``tau_pixel``'s among them."""
+    loss, value_and_grad = correlated_nll
+    theta = log_noise(tuning.scaled(config.noise._replace(tau_pixel=5.0), NOISE_AND_SIGMA, 0.3))
+    grad = np.asarray(value_and_grad(theta, tuning.batch_data([real_part]))[1])
+    value = jax.jit(lambda t, d: loss(tuning.from_log(t), d))
+    fd = np.zeros_like(grad)
+    for i in range(len(NoiseParams._fields)):
+        e = NoiseParams(*(STEP if j == i else 0.0 for j in range(len(NoiseParams._fields))))
+        fd[i] = (float(value(jax.tree_util.tree_map(jnp.add, theta, e), real_part))
+                 - float(value(jax.tree_util.tree_map(jnp.subtract, theta, e), real_part))
+                 ) / (2 * STEP)
+    for k, name in enumerate(NoiseParams._fields):
+        print(f"{name:24s} nll {grad[k]: .6e} ({fd[k]: .6e})")
+    scale = np.max(np.abs(grad))
+    assert np.all(np.abs(grad - fd) <= 1e-4 * np.abs(grad) + 1e-6 * scale)
+    assert abs(grad[NoiseParams._fields.index("tau_pixel")]) > 1e-3 * scale
+
+
+def test_nll_tells_correlated_track_noise_from_white(config, correlated_nll):
+    """Two 4 s simulated figure-eights, one with white pixel noise and one with the noise of
+    each track correlated over 8 frames: the correlated filter's NLL (the program `tune` runs)
+    is lower at the correlation length the tracks were drawn with than at the other, and its
+    gradient at ``tau_pixel`` 1 frame points toward it (up for the correlated tracks, down for
+    the white)."""
+    traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
+    value_and_grad = correlated_nll[1]
+    nll = {}
+    for truth in (0.0, 8.0):
+        sim = sequence.simulate(traj, config, seed=3, duration_s=4.0, prior_biases=True,
+                                tau_pixel=truth)
+        batch = tuning.batch_data([tuning.prepared(sequence.track_sequence(sim), sim.truth,
+                                                   config).data])
+        for tau in (0.01, 1.0, 8.0):
+            value, grad = value_and_grad(log_noise(config.noise._replace(tau_pixel=tau)), batch)
+            nll[truth, tau] = (float(value), float(grad.tau_pixel))
+    print("\n" + "\n".join(f"drawn tau {k[0]:g}, model tau {k[1]:g}: NLL {v[0]:.4f}, "
+                           f"d/dlog tau {v[1]:.4g}" for k, v in nll.items()))
+    assert nll[0.0, 0.01][0] < nll[0.0, 8.0][0] and nll[8.0, 8.0][0] < nll[8.0, 0.01][0]
+    assert nll[0.0, 1.0][1] > 0 > nll[8.0, 1.0][1]
