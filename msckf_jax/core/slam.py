@@ -42,6 +42,7 @@ from msckf_jax.core.update import (
     PointInit,
     apply_correction,
     chi2_quantile_95,
+    lag_correlation,
     project,
     projection_jacobian,
 )
@@ -321,8 +322,7 @@ def update(state: FilterState, slot, xy, seen, sigma2, fej: bool, tau_pixel=None
         last = jnp.where(lm.last_frame >= 0, lm.last_slot, slot)
         has_last = ((lm.last_frame >= 0) & c.valid[last] & (c.frame[last] == lm.last_frame)
                     & (last != slot))
-        lag = jnp.where(has_last, c.frame[slot] - lm.last_frame, 1).astype(P.dtype)
-        a = jnp.where(has_last, jnp.exp(-lag / tau_pixel), 0.0)[:, None, None]
+        a = lag_correlation(c.frame[slot] - lm.last_frame, has_last, tau_pixel)[:, None, None]
         scale = 1.0 / jnp.sqrt(1.0 - a**2)
         then = blocks_at(lm.last_xy, last)
         r = (scale * (r[:, :, None] - a * then.r[:, :, None]))[:, :, 0]

@@ -180,6 +180,13 @@ class TrackCorrelation(NamedTuple):
     has_succ: jnp.ndarray  # (N,) bool, a next observation exists
 
 
+def lag_correlation(frames_apart, has, tau_pixel):
+    """``exp(-frames_apart / tau_pixel)`` where ``has`` (an earlier observation exists), else 0
+    (finite, with a finite gradient, wherever ``frames_apart`` is not meaningful)."""
+    lag = jnp.where(has, frames_apart, 1).astype(jnp.float64)
+    return jnp.where(has, jnp.exp(-lag / tau_pixel), 0.0)
+
+
 def track_correlation(obs, frame, tau_pixel) -> TrackCorrelation:
     """`TrackCorrelation` of a track seen in the slots ``obs`` (N,) of clones of frame indices
     ``frame`` (N,), its error correlated as ``exp(-|frames apart| / tau_pixel)`` (frames)."""
@@ -188,8 +195,7 @@ def track_correlation(obs, frame, tau_pixel) -> TrackCorrelation:
     later = earlier.T & obs[None, :]  # later[i, j]: j observed after observed i
     succ = jnp.argmin(jnp.where(later, frame[None, :], jnp.iinfo(frame.dtype).max), axis=1)
     has = obs & jnp.any(earlier, axis=1)
-    lag = jnp.where(has, frame - frame[pred], 1).astype(jnp.float64)
-    return TrackCorrelation(pred, succ, jnp.where(has, jnp.exp(-lag / tau_pixel), 0.0),
+    return TrackCorrelation(pred, succ, lag_correlation(frame - frame[pred], has, tau_pixel),
                             jnp.any(later, axis=1))
 
 
