@@ -7,7 +7,7 @@ from pathlib import Path
 from msckf_jax.cli.common import guarded
 from msckf_jax.cli.plots import plot_losses
 from msckf_jax.config import save_config
-from msckf_jax.pipeline.tuning import LEARNING_RATE, STEPS, tune_tracks
+from msckf_jax.pipeline.tuning import HELD_OUT_S, LEARNING_RATE, STEPS, tune_tracks
 
 
 def add_parser(subparsers) -> None:
@@ -22,12 +22,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--steps", type=int, default=STEPS, help=f"Adam steps (default {STEPS})")
     p.add_argument("--lr", type=float, default=LEARNING_RATE,
                    help=f"initial learning rate, log units per step (default {LEARNING_RATE})")
-    p.add_argument("--segment-s", type=float, default=10.0,
-                   help="with --gt: cut each file into segments of this many seconds, each "
-                        "started from the ground truth (default 10; 0: whole files)")
-    p.add_argument("--held-out", type=int, default=1,
-                   help="with --gt: the last N segments of each file are not tuned on; their "
-                        "ATE is reported before and after (default 1; 0: tune on all)")
+    p.add_argument("--held-out-s", type=float, default=HELD_OUT_S,
+                   help="with --gt: the last seconds of each file are not tuned on; their ATE "
+                        f"is reported before and after (default {HELD_OUT_S:g}; 0: tune on all)")
+    p.add_argument("--segment-s", type=float, default=0.0,
+                   help="with --gt: cut the rest of each file into segments of this many "
+                        "seconds, each started from its ground truth (default 0: as long as "
+                        "the shortest file allows, one file whole)")
     p.add_argument("--config", help="starting YAML configuration (default: EuRoC)")
     p.add_argument("--out", default="tuned.yaml", help="tuned configuration (YAML)")
     p.set_defaults(func=run)
@@ -40,7 +41,7 @@ def run(args) -> int:
 
 def _tune(args) -> int:
     tuned = tune_tracks(args.tracks, args.loss, args.gt, args.config, args.steps, args.lr,
-                        args.segment_s, args.held_out)
+                        args.segment_s, args.held_out_s)
     out = Path(args.out)
     save_config(tuned.config, out)
     label = "mean squared position error (m^2)" if args.loss == "ate" else "NLL per frame"

@@ -72,7 +72,8 @@ quantile) depend on it (exactly so with no calibration state estimated: the cali
 prior sigmas are not tuned, so with the clock offset estimated, the default, the factor
 moves the loss a little, 3 % at 7x on 4 s of the real tracks). `tune` searches that factor
 on the loss of the filter as configured, before Adam and around its result. `tune_tracks`
-tunes on feature-track files cut into segments, with a train / held-out split. The helpers
+tunes on feature-track files, the last seconds of each held out and the rest tuned on whole
+(long enough to see the drift a run accumulates) or in segments. The helpers
 at the end (`cut`, `prepared`, `replay_ate`, `scaled`, `log_distance`) serve ``msckf-jax
 tune-study`` and notebook 03.
 """
@@ -222,6 +223,7 @@ def _batch_mean(loss, noise, batch: LossData):
 
 STEPS = 60  # the defaults of `tune` and ``msckf-jax tune``: from 10x and 0.1x off
 LEARNING_RATE = 0.15
+HELD_OUT_S = 10.0  # the last seconds of each file `tune_tracks` holds out
 # the common factor on every tuned noise and sigma value, searched before Adam and around its
 # result: the Kalman gain is the same under it, so the gradient sees it only through the gate
 SEARCH_FACTORS = tuple(10.0 ** np.arange(-1.5, 1.51, 0.25))
@@ -268,8 +270,9 @@ def tune(loss, data, noise0: NoiseParams, steps=STEPS, learning_rate=LEARNING_RA
     ``search``: the same loss of the filter as configured (``loss_function(...,
     as_configured=True)``). Every noise and sigma value among ``names`` times one common
     factor leaves the Kalman gain as it is, so the gradient sees that direction only through
-    the gate (and not at all where no feature is near it: from every value 10x on the real
-    tracks, 60 steps ended at 1.94x the datasheet's ATE; with the search, 1.03x). With
+    the gate (and not at all where no feature is near it: from every value 10x, the ATE loss
+    on the first 20 s of the real tracks, 60 steps: the whole 30 s replays at 1.67x the
+    datasheet's ATE; with the search, 0.73x). With
     ``search`` that factor is searched instead: over `SEARCH_FACTORS` before Adam starts, and
     over `REFINE_FACTORS` around its result; of the two, the one with the lower ``search``
     loss is returned. (A start no common factor mends, the IMU values 10x and the pixel noise
@@ -372,14 +375,24 @@ class TunedConfig(NamedTuple):
 
 
 def tune_tracks(tracks_paths, loss_kind: str, gt_paths=(), config_path=None, steps=STEPS,
-                learning_rate=LEARNING_RATE, segment_s=10.0, held_out=1,
+                learning_rate=LEARNING_RATE, segment_s=0.0, held_out_s=HELD_OUT_S,
                 progress=True) -> TunedConfig:
     """Tune the noise of ``config_path`` (default EuRoC) on feature-track files. With ground
-    truth (one file per track file) each file is cut into segments of ``segment_s`` seconds
-    (the first file's frame rate sets the frame count; 0: whole files), each replayed from the
-    ground truth at its first frame; the last ``held_out`` segments of each file are held
-    out, and the ATE of both parts is reported before and after. Without ground truth (NLL
-    only): one file, replayed whole from the static start."""
+    truth (one file per track file) the last ``held_out_s`` seconds of each file are held out
+    and the rest is tuned on, in segments of ``segment_s`` seconds (0: as long as the shortest
+    file's part allows, so one file is tuned on whole), each replayed from the ground truth at
+    its first frame; the ATE of both parts is reported before and after. Without ground truth
+    (NLL only): one file, replayed whole from the static start.
+
+    Why long segments: the loss must see the drift the filter is judged on. From every value
+    10x on the real V1_01 tracks, the ATE loss tuned on two 10 s segments made each 10 s
+    segment better than the datasheet's noise (0.0054 / 0.0147 / 0.0156 m against 0.0079 /
+    0.0182 / 0.0185, the last held out) and the whole 30 s worse (0.0229 m against 0.0169):
+    it raised the gyro drift noise 22x, which a 10 s segment from the ground truth does not
+    pay for. Tuned on the first 20 s whole (the default), the whole 30 s replays at 0.0123 m
+    from 10x and 0.0100 m from 0.1x, the last 10 s held out at 0.0092 / 0.0095 m (the
+    datasheet's: 0.0185 m). The NLL gains less: from 10x, 0.0364 m (on 10 s segments,
+    0.0768)."""
     config = load_config(config_path or default_config_path())
     tracks = [load_tracks(path) for path in tracks_paths]
     for path, seq in zip(tracks_paths, tracks):
@@ -406,17 +419,15 @@ def tune_tracks(tracks_paths, loss_kind: str, gt_paths=(), config_path=None, ste
         result = tune(loss, static_start(config.noise), config.noise, steps, learning_rate,
                       progress=progress, search=search, prepare=static_start)
         return TunedConfig(dataclasses.replace(config, noise=result.noise), result, None, (1, 0))
+    parts = [split_held_out(seq, held_out_s, path) for path, seq in zip(tracks_paths, tracks)]
     rate = 1.0 / float(np.median(np.diff(tracks[0].frame_t)))
-    frames = len(tracks[0].frame_t) if segment_s <= 0 else max(int(round(segment_s * rate)), 2)
+    shortest = min(len(part.frame_t) for part, _ in parts)  # segments of one frame count
+    frames = shortest if segment_s <= 0 else min(max(int(round(segment_s * rate)), 2), shortest)
     train, test = [], []  # (segment, its ground truth)
-    for path, seq, gt_path in zip(tracks_paths, tracks, gt_paths):
-        gt, pieces = load_groundtruth(gt_path), cut(seq, frames)
-        if len(pieces) <= held_out:
-            raise InputError(f"{path}: {len(pieces)} segment(s) of {frames} frames, none left "
-                             f"to tune on after holding out {held_out}; shorten --segment-s or "
-                             "lower --held-out")
-        train += [(piece, gt) for piece in pieces[:len(pieces) - held_out]]
-        test += [(piece, gt) for piece in pieces[len(pieces) - held_out:]]
+    for (part, rest), gt_path in zip(parts, gt_paths):
+        gt = load_groundtruth(gt_path)
+        train += [(piece, gt) for piece in cut(part, frames)]
+        test += [] if rest is None else [(rest, gt)]
 
     def splits(pieces, noise):
         noisy = dataclasses.replace(config, noise=noise)
@@ -434,6 +445,20 @@ def tune_tracks(tracks_paths, loss_kind: str, gt_paths=(), config_path=None, ste
         ate |= {"held_out_before": mean_ate(config.noise, splits(test, config.noise), config),
                 "held_out_after": mean_ate(result.noise, splits(test, result.noise), tuned)}
     return TunedConfig(tuned, result, ate, (len(train), len(test)))
+
+
+def split_held_out(tracks: TrackSequence, held_out_s: float, path="tracks"):
+    """``(tuned on, held out)``: ``tracks`` before and from ``held_out_s`` seconds before their
+    last frame (held out None for 0); InputError naming ``path`` when either part would have
+    fewer than 2 frames."""
+    t = tracks.frame_t
+    if held_out_s <= 0:
+        return tracks, None
+    k = int(np.searchsorted(t, t[-1] - held_out_s))
+    if k < 2 or len(t) - k < 2:
+        raise InputError(f"{path}: {t[-1] - t[0]:.1f} s of frames, too short to hold out the "
+                         f"last {held_out_s:g} s and tune on the rest; lower --held-out-s")
+    return slice_tracks(tracks, t[0], t[k - 1]), slice_tracks(tracks, t[k], t[-1])
 
 
 def scaled(noise: NoiseParams, names, factor: float) -> NoiseParams:

@@ -15,6 +15,7 @@ from msckf_jax import cli
 from msckf_jax.config import NoiseParams, load_config, with_calibration, with_filter
 from msckf_jax.datasets import DEMO_GT
 from msckf_jax.datasets.tracks import write_tracks
+from msckf_jax.errors import InputError
 from msckf_jax.pipeline import tuning
 from msckf_jax.pipeline.initialization import nav_state_at
 from msckf_jax.pipeline.replay import prepare, replay, slice_tracks
@@ -198,25 +199,44 @@ def test_nll_leaves_out_the_landmarks_re_observations(real_part, config):
     assert np.all(np.asarray(reports.nll)[np.asarray(reports.dof_all) > 0] != 0.0)
 
 
+def test_the_last_seconds_of_each_file_are_held_out(v101_tracks):
+    """`split_held_out`: the frames before the last ``held_out_s`` seconds and those from
+    them, every frame in one part; a file too short for both parts is an error naming it."""
+    t = v101_tracks.frame_t
+    train, test = tuning.split_held_out(v101_tracks, 10.0, "v101.csv")
+    assert len(train.frame_t) + len(test.frame_t) == len(t)
+    assert train.frame_t[-1] < t[-1] - 10.0 <= test.frame_t[0]
+    assert test.frame_t[-1] == t[-1] and abs(test.frame_t[0] - (t[-1] - 10.0)) < 0.06
+    whole, none = tuning.split_held_out(v101_tracks, 0.0)
+    assert whole is v101_tracks and none is None
+    with pytest.raises(InputError, match=r"^v101.csv: 30.0 s of frames, too short to hold "
+                                         r"out the last 40 s"):
+        tuning.split_held_out(v101_tracks, 40.0, "v101.csv")
+
+
 def test_tune_command_writes_a_config_that_replay_accepts(v101_tracks, config, tmp_path,
                                                           capsys):
-    """``msckf-jax tune`` on 3 s of real tracks (take-off) cut into 1 s segments, the last held
-    out (in its own process, as a user runs it), then ``replay --config``."""
+    """``msckf-jax tune`` on two files of real tracks, 3 s (take-off) and 3.5 s after it, the
+    last 1 s of each held out and the rest tuned on in segments of the shorter rest's 2 s (in
+    its own process, as a user runs it), then ``replay --config``."""
     t0 = float(v101_tracks.frame_t[0]) + 2.5
     part = slice_tracks(v101_tracks, t0, t0 + 3.0)
-    tracks = tmp_path / "part.csv"
+    tracks, later = tmp_path / "part.csv", tmp_path / "later.csv"
     write_tracks(tracks, part, part.meta)
+    write_tracks(later, slice_tracks(v101_tracks, t0 + 3.05, t0 + 6.55), part.meta)
     gt = str(DEMO_GT)
     tuned = tmp_path / "tuned.yaml"
     printed = subprocess.run(
-        [sys.executable, "-m", "msckf_jax", "tune", str(tracks), "--gt", gt, "--loss", "ate",
-         "--steps", "3", "--lr", "0.2", "--segment-s", "1", "--out", str(tuned)],
+        [sys.executable, "-m", "msckf_jax", "tune", str(tracks), str(later), "--gt", gt, gt,
+         "--loss", "ate", "--steps", "3", "--lr", "0.2", "--held-out-s", "1",
+         "--out", str(tuned)],
         check=True, capture_output=True, text=True).stdout
-    ate = {m[0]: (float(m[2]), float(m[3])) for m in re.findall(
+    ate = {m[0]: (int(m[1]), float(m[2]), float(m[3])) for m in re.findall(
         r"ATE (train|held out) \((\d+) segments\) ([\d.]+) -> ([\d.]+) m", printed)}
     assert set(ate) == {"train", "held out"}, printed
-    assert "(2 segments)" in printed and "(1 segments)" in printed
-    assert all(0 < a < 0.5 and 0 < b < 0.5 for a, b in ate.values())
+    # one 2 s segment of each file (the later one's last 0.5 s of its rest dropped), one held out
+    assert ate["train"][0] == 2 and ate["held out"][0] == 2
+    assert all(0 < a < 0.5 and 0 < b < 0.5 for _, a, b in ate.values())
     # one --gt per track file
     assert cli.main(["tune", str(tracks), str(tracks), "--gt", gt, "--loss", "nll",
                      "--out", str(tuned)]) == 2
