@@ -57,6 +57,18 @@ def loss_values(losses):
                                                   for loss in losses]))
 
 
+def central_differences(values, theta, data):
+    """``d values(theta, data) / d theta`` (..., 14) by central differences of `STEP` in each
+    log-parameter."""
+    columns = []
+    for i in range(len(NoiseParams._fields)):
+        e = NoiseParams(*(STEP if j == i else 0.0 for j in range(len(NoiseParams._fields))))
+        columns.append((np.asarray(values(jax.tree_util.tree_map(jnp.add, theta, e), data))
+                        - np.asarray(values(jax.tree_util.tree_map(jnp.subtract, theta, e),
+                                            data))) / (2 * STEP))
+    return np.stack(columns, axis=-1)
+
+
 def log_noise(noise):
     """Log-parameters typed as `tune` types them (float64, not weak: the same program)."""
     return tuning.to_log(jax.tree_util.tree_map(lambda x: jnp.asarray(np.float64(x)), noise))
@@ -71,13 +83,7 @@ def test_gradients_match_finite_differences(real_part, losses, loss_values, conf
     batch = tuning.batch_data([real_part])
     jac = np.stack([np.asarray(tuning._value_and_grad(loss, FREE)(theta, batch)[1])
                     for loss in losses])  # (2 losses, 14)
-    fd = np.zeros_like(jac)
-    for i in range(len(NoiseParams._fields)):
-        e = NoiseParams(*(STEP if j == i else 0.0 for j in range(len(NoiseParams._fields))))
-        plus = jax.tree_util.tree_map(jnp.add, theta, e)
-        minus = jax.tree_util.tree_map(jnp.subtract, theta, e)
-        fd[:, i] = (np.asarray(loss_values(plus, real_part))
-                    - np.asarray(loss_values(minus, real_part))) / (2 * STEP)
+    fd = central_differences(loss_values, theta, real_part)
     scale = np.max(np.abs(jac), axis=1, keepdims=True)
     err = np.abs(jac - fd)
     for k, name in enumerate(NoiseParams._fields):
@@ -273,12 +279,7 @@ def test_correlated_nll_gradient_matches_finite_differences(real_part, correlate
     theta = log_noise(tuning.scaled(config.noise._replace(tau_pixel=5.0), NOISE_AND_SIGMA, 0.3))
     grad = np.asarray(value_and_grad(theta, tuning.batch_data([real_part]))[1])
     value = jax.jit(lambda t, d: loss(tuning.from_log(t), d))
-    fd = np.zeros_like(grad)
-    for i in range(len(NoiseParams._fields)):
-        e = NoiseParams(*(STEP if j == i else 0.0 for j in range(len(NoiseParams._fields))))
-        fd[i] = (float(value(jax.tree_util.tree_map(jnp.add, theta, e), real_part))
-                 - float(value(jax.tree_util.tree_map(jnp.subtract, theta, e), real_part))
-                 ) / (2 * STEP)
+    fd = central_differences(value, theta, real_part)
     for k, name in enumerate(NoiseParams._fields):
         print(f"{name:24s} nll {grad[k]: .6e} ({fd[k]: .6e})")
     scale = np.max(np.abs(grad))
