@@ -1,5 +1,6 @@
 """Motion priors for tracking (S3.1, S3.3): the gyro-integrated rotation of the previous to the
-current camera, and the predicted pixel of each feature in the current image.
+current camera, its translation from the filter's velocity, each track's depth from its own
+observations, and the predicted pixel of each feature in the current image.
 
 ``R_cp`` rotates previous-camera vectors into the current camera frame (``v_c = R_cp v_p``,
 DESIGN.md's ``C_p^c``); ``p_cp`` is the previous camera origin in the current camera frame (m),
@@ -36,6 +37,45 @@ def gyro_rotation_b(t_imu_s, gyro_b, t0_s: float, t1_s: float, bias_b=None) -> n
 def camera_rotation(R_b0_b1: np.ndarray, R_bc: np.ndarray) -> np.ndarray:
     """``R_cp``: the previous (0) to current (1) camera rotation, ``R_cb R_b1b0 R_bc``."""
     return R_bc.T @ R_b0_b1.T @ R_bc
+
+
+def rotation_of_quaternion(q_ab) -> np.ndarray:
+    """``R_ab`` (3, 3) of the unit Hamilton quaternion ``q_ab`` [w, x, y, z] (host-side numpy,
+    no device program)."""
+    w, x, y, z = np.asarray(q_ab, dtype=np.float64)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def camera_translation(R_nb0, R_b0b1, v_n, dt_s: float, p_bc, R_bc) -> np.ndarray:
+    """``p_cp`` (3,) m: the previous camera's origin in the current camera frame, for a body at
+    attitude ``R_nb0`` at the previous image, rotating by ``R_b0b1`` and moving at a constant
+    ``v_n`` (m/s, n) for ``dt_s``; the camera at ``p_bc`` (m, b) with ``R_bc``. With
+    ``R_nb1 = R_nb0 R_b0b1``, the camera origin moves by ``v dt + (R_nb1 - R_nb0) p_bc`` (n),
+    and ``p_cp = -(R_nb1 R_bc)^T`` of that."""
+    R_nb1 = R_nb0 @ R_b0b1
+    moved_n = np.asarray(v_n, dtype=np.float64) * dt_s + (R_nb1 - R_nb0) @ p_bc
+    return -(R_nb1 @ R_bc).T @ moved_n
+
+
+def triangulated_depths(ray_c, base_c, xy_c, min_parallax_rad: float) -> np.ndarray:
+    """Depth (N,) m along the current camera's z of each track, from the ray ``ray_c`` (N, 3)
+    of its first observation and that camera's origin ``base_c`` (N, 3) m, both in the
+    current camera frame, and its current coordinates ``xy_c`` (N, 2): the least-squares
+    ``d_0 ray + base = d [x_c, 1]``. NaN where the two rays are less than
+    ``min_parallax_rad`` apart, a depth is not positive, or the origin is unknown (NaN)."""
+    f = homogeneous(xy_c)
+    rr, rf, ff = (np.einsum("ij,ij->i", a, b) for a, b in ((ray_c, ray_c), (ray_c, f), (f, f)))
+    rb, fb = np.einsum("ij,ij->i", ray_c, base_c), np.einsum("ij,ij->i", f, base_c)
+    det = rr * ff - rf * rf  # of the normal equations [[rr, -rf], [-rf, ff]] [d_0, d] = [-rb, fb]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d_0, d = (rf * fb - ff * rb) / det, (rr * fb - rf * rb) / det
+        parallax = np.arccos(np.clip(rf / np.sqrt(rr * ff), -1.0, 1.0))
+    known = (parallax > min_parallax_rad) & (d_0 > 0) & (d > 0)
+    return np.where(known, d, np.nan)
 
 
 def homogeneous(xy: np.ndarray) -> np.ndarray:

@@ -4,7 +4,8 @@ One frame: S1 image preparation (optional CLAHE) for the pyramidal KLT, which bu
 pyramids inside ``cv2.calcOpticalFlowPyrLK`` (OpenCV's Python binding does not accept the
 pyramids of ``cv2.buildOpticalFlowPyramid``), and FAST over the whole image (`prepare_image`:
 it needs no tracks, so it can run ahead of them); S3.3 predicted pixels from the
-gyro rotation ``R_cp`` (and translation, with depths); S3.4 pyramidal KLT from the predictions
+gyro rotation ``R_cp`` and, where the translation ``p_cp`` is known, each track's depth from
+its own observations (`prediction.triangulated_depths`); S3.4 pyramidal KLT from the predictions
 with a forward-backward check, then each track aligned against the patch it was born with
 (`alignment`: an affine warp, so the frame-to-frame drift does not accumulate); S3.5
 two-point RANSAC with ``R_cp``; S5 pruning of crowded grid cells (oldest, then strongest,
@@ -24,7 +25,7 @@ from msckf_jax.core.camera import Camera
 from msckf_jax.frontend import alignment, features
 from msckf_jax.frontend.alignment import Templates
 from msckf_jax.frontend.lens import undistort_points
-from msckf_jax.frontend.prediction import predict_pixels
+from msckf_jax.frontend.prediction import homogeneous, predict_pixels, triangulated_depths
 from msckf_jax.frontend.ransac import two_point_ransac
 
 
@@ -55,6 +56,8 @@ class TrackerConfig:
     align_min_texture: float = 0.005  # templates weaker (`alignment.Templates.texture`): KLT alone
     ransac_threshold_px: float = 2.0  # epipolar distance of an inlier (over the mean focal)
     ransac_iterations: int = 64  # two-point hypotheses per frame
+    depth_min_parallax_deg: float = 0.5  # a track's rays this far apart give it a depth
+    depth_min_m: float = 0.1  # a nearer depth is not believed (the prediction: rotation only)
     use_clahe: bool = False  # contrast-limited histogram equalization before the pyramid
     clahe_clip: float = 2.0  # CLAHE clip limit
     clahe_tiles: int = 8  # CLAHE tiles across each dimension
@@ -74,6 +77,9 @@ class TrackerState(NamedTuple):
     warp: np.ndarray  # (N, 2, 2) float32, each template's affine map into the last image
     stale: np.ndarray  # (N,) bool, template to be taken anew at ``uv`` (during a frame only:
     #                    `_detect` makes them with the new features' templates, in one call)
+    ray_c: np.ndarray  # (N, 3) float64, the ray [x, y, 1] of each track's first observation
+    #                    since its translation chain began, rotated into the last camera frame
+    base_c: np.ndarray  # (N, 3) float64 m, that camera's origin in the last camera frame
 
 
 class PreparedImage(NamedTuple):
@@ -173,7 +179,7 @@ def _inside(uv: np.ndarray, resolution: tuple[int, int]) -> np.ndarray:
     return (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
 
 
-_PER_TRACK = ("ids", "uv", "xy_n", "ages", "response", "warp", "stale")
+_PER_TRACK = ("ids", "uv", "xy_n", "ages", "response", "warp", "stale", "ray_c", "base_c")
 
 
 def _rows(templates: Templates, rows: np.ndarray) -> Templates:
@@ -193,9 +199,11 @@ def _grid(config: TrackerConfig, cam: Camera):
     return (w / config.grid_cols, h / config.grid_rows), config.grid_cols
 
 
-def _track(config, cam, state, image, R_cp, p_cp, depth_p, timings) -> TrackerState:
-    """S3.3-S3.5: tracks of ``state`` moved into the new image, outliers removed."""
+def _track(config, cam, state, image, R_cp, p_cp, timings) -> TrackerState:
+    """S3.3-S3.5: tracks of ``state`` moved into the new image, outliers removed; each kept
+    track's ray and base carried into the new camera (`_carried`)."""
     with _stage(timings, "track"):
+        depth_p = None if p_cp is None else _depths(config, state)
         uv_guess = predict_pixels(cam, state.uv, state.xy_n, R_cp, p_cp, depth_p)
         uv_new, ok = klt_forward_backward(config, state.image, image, state.uv, uv_guess)
         ok &= _inside(uv_new, cam.resolution)
@@ -210,8 +218,31 @@ def _track(config, cam, state, image, R_cp, p_cp, depth_p, timings) -> TrackerSt
         inliers = two_point_ransac(state.xy_n[tracked], xy_new, R_cp,
                                    config.ransac_threshold_px / focal, config.ransac_iterations)
     kept = tracked[inliers]  # one selection of the tracks (their templates copied once)
+    ray_c, base_c = _carried(state.ray_c[kept], state.base_c[kept], xy_new[inliers], R_cp, p_cp)
     return _select(state, kept, uv=uv_new[kept], xy_n=xy_new[inliers],
-                   ages=state.ages[kept] + 1)
+                   ages=state.ages[kept] + 1, ray_c=ray_c, base_c=base_c)
+
+
+def _depths(config: TrackerConfig, state: TrackerState) -> np.ndarray:
+    """Each track's depth (N,) m in the last camera from its own rays
+    (`prediction.triangulated_depths`); a track without the parallax for one yet (a new one)
+    takes the median of the others' (NaN, rotation only, when none has one); one nearer
+    than ``depth_min_m`` (a velocity gone wrong) counts as none. On rendered 5 Hz flights, new
+    features surviving their first step: 0.55 (rotation only) -> 0.59 (own depths) -> 0.75
+    (the median as the others' prior)."""
+    depth = triangulated_depths(state.ray_c, state.base_c, state.xy_n,
+                                np.radians(config.depth_min_parallax_deg))
+    known = depth > config.depth_min_m  # NaN: False
+    return np.where(known, depth, np.median(depth[known]) if known.any() else np.nan)
+
+
+def _carried(ray_p, base_p, xy_c, R_cp, p_cp):
+    """Rays and bases (N, 3) of the previous camera frame in the current one (``R_cp``,
+    ``p_cp``); without a translation, each track's chain begins again at its current
+    observation ``xy_c`` (N, 2), with no baseline."""
+    if p_cp is None:
+        return homogeneous(xy_c), np.zeros((len(xy_c), 3))
+    return ray_p @ R_cp.T, base_p @ R_cp.T + np.asarray(p_cp, dtype=np.float64)
 
 
 def _align(config: TrackerConfig, state: TrackerState, image, uv_klt, ok):
@@ -304,6 +335,7 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
     prepared image in one call."""
     uv, response = _new_corners(config, cam, state, prepared)
     n_new = len(uv)
+    xy_new = undistort_points(cam, uv)
     stale = np.flatnonzero(state.stale)
     made = _templates(config, prepared.image, np.concatenate([state.uv[stale], uv]))
     templates = Templates(*(_replaced(a, stale, b[:len(stale)], b[len(stale):])
@@ -311,7 +343,7 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
     return state._replace(
         ids=np.concatenate([state.ids, state.next_id + np.arange(n_new)]),
         uv=np.concatenate([state.uv, uv]),
-        xy_n=np.concatenate([state.xy_n, undistort_points(cam, uv)]),
+        xy_n=np.concatenate([state.xy_n, xy_new]),
         ages=np.concatenate([state.ages, np.ones(n_new, dtype=np.int64)]),
         response=np.concatenate([state.response, response]),
         next_id=state.next_id + n_new,
@@ -319,6 +351,8 @@ def _detect(config: TrackerConfig, cam: Camera, state: TrackerState,
         warp=np.concatenate([state.warp, np.broadcast_to(np.eye(2, dtype=np.float32),
                                                          (n_new, 2, 2))]),
         stale=np.zeros(len(state.ids) + n_new, dtype=bool),
+        ray_c=np.concatenate([state.ray_c, homogeneous(xy_new)]),
+        base_c=np.concatenate([state.base_c, np.zeros((n_new, 3))]),
     )
 
 
@@ -335,7 +369,8 @@ def initial_state(config: TrackerConfig, cam: Camera, image: np.ndarray | Prepar
                          np.zeros((0, 2), np.float32), np.zeros((0, 2)),
                          np.zeros(0, dtype=np.int64), np.zeros(0, np.float32), 0,
                          _templates(config, prepared.image, np.zeros((0, 2))),
-                         np.zeros((0, 2, 2), np.float32), np.zeros(0, dtype=bool))
+                         np.zeros((0, 2, 2), np.float32), np.zeros(0, dtype=bool),
+                         np.zeros((0, 3)), np.zeros((0, 3)))
     with _stage(timings, "detect"):
         state = _detect(config, cam, empty, prepared)
     return state, _output(state)
@@ -348,7 +383,6 @@ def track_frame(
     image: np.ndarray | PreparedImage,
     R_cp: np.ndarray | None = None,
     p_cp: np.ndarray | None = None,
-    depth_p: np.ndarray | None = None,
     timings: dict | None = None,
 ) -> tuple[TrackerState, FrameTracks]:
     """Track the previous frame's features into ``image`` (uint8 grey, or `prepare_image` of
@@ -356,13 +390,15 @@ def track_frame(
 
     ``R_cp`` (3, 3): previous to current camera rotation, for the prediction and the RANSAC
     (identity when None, which suits a camera that barely rotates); ``p_cp`` (3,) m:
-    previous camera origin in the current camera frame, used with ``depth_p`` (N,) m, the depth
-    of each of ``state.ids`` in the previous camera (NaN where unknown). ``timings`` (a dict)
-    accumulates seconds per stage: pyramid, track, align, ransac, detect.
+    previous camera origin in the current camera frame (from the filter's velocity,
+    `prediction.camera_translation`), with which each track whose rays have parallax is
+    predicted with its depth too; None: rotation only, and every track's translation chain
+    begins again here. ``timings`` (a dict) accumulates seconds per stage: pyramid, track,
+    align, ransac, detect.
     """
     R_cp = np.eye(3) if R_cp is None else np.asarray(R_cp, dtype=np.float64)
     prepared = _prepared(config, image, timings)
-    state = _track(config, cam, state, prepared.image, R_cp, p_cp, depth_p, timings)
+    state = _track(config, cam, state, prepared.image, R_cp, p_cp, timings)
     with _stage(timings, "detect"):
         state = _detect(config, cam, _prune(config, cam, state._replace(image=prepared.image)),
                         prepared)

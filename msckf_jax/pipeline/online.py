@@ -33,7 +33,12 @@ from msckf_jax.core.state import (
 from msckf_jax.datasets.sequence import ImuSamples, Sequence, prefetched
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
-from msckf_jax.frontend.prediction import camera_rotation, gyro_rotation_b
+from msckf_jax.frontend.prediction import (
+    camera_rotation,
+    camera_translation,
+    gyro_rotation_b,
+    rotation_of_quaternion,
+)
 from msckf_jax.frontend.tracker import (
     PreparedImage,
     TrackerConfig,
@@ -126,15 +131,15 @@ def run_frames(frame_t, imu: ImuSamples, observe, config: Config, nav0: NavState
     `imu_frame_times`) at or after ``nav0.t``.
 
     ``observe(k, nav) -> (ids, xy)``: the features of frame ``k``, given an estimate the host
-    has read back (`NavState`, for the gyro drift of a rotation prediction: that of frame
-    ``k - 3``, or the last before). Frame ``k + 1`` is observed on a thread of its own while
-    this one propagates and updates frame ``k`` (OpenCV and XLA release the GIL), one frame
-    at a time and in order. Frame ``k`` is read back (its divergence check, its outputs) once
-    frame ``k + 1`` is dispatched, so that the host prepares a frame while XLA computes the
-    one before (on the real tracks the host had waited 1.7 ms per frame for the result); the
-    frame dispatched after one that diverged is computed again, from the reset. The result
-    does not depend on the timing. ``progress(t, nav)`` is called once per frame with its
-    estimate;
+    has read back (`NavState`, for the motion prediction's gyro drift, attitude and velocity:
+    that of frame ``k - 3``, or the last before). Frame ``k + 1`` is observed on a thread of
+    its own while this one propagates and updates frame ``k`` (OpenCV and XLA release the
+    GIL), one frame at a time and in order. Frame ``k`` is read back (its divergence check,
+    its outputs) once frame ``k + 1`` is dispatched, so that the host prepares a frame while
+    XLA computes the one before (on the real tracks the host had waited 1.7 ms per frame for
+    the result); the frame dispatched after one that diverged is computed again, from the
+    reset. The result does not depend on the timing. ``progress(t, nav)`` is called once per
+    frame with its estimate;
     ``warn(message)`` when the filter diverges and is reset (re-initialized at its last finite
     estimate with the initial covariance and an empty window), and at each IMU gap over
     ``imu.max_gap_s``: one up to ``imu.max_bridge_s`` is propagated across (the covariance
@@ -406,7 +411,9 @@ class OnlineFrontend:
     prepared (`prepare_image`: its FAST corners) ahead on a thread (`prefetched`;
     ``seconds["read"]`` is the time spent waiting for them), each tracked with
     the rotation since the previous tracked image predicted by the gyro ``imu``, less the
-    drift estimate ``nav.bg_b``; ``nav`` None: tracked without a prediction."""
+    drift estimate ``nav.bg_b``, and the translation of the velocity ``nav.v_n`` (held
+    constant from ``nav.t``, the attitude ``nav.q_nb`` carried to the previous image by the
+    gyro); ``nav`` None: tracked without a prediction."""
 
     def __init__(self, sequence: Sequence, config: Config, imu: ImuSamples,
                  tracker: TrackerConfig | None = None):
@@ -417,7 +424,7 @@ class OnlineFrontend:
         self.previous: int | None = None  # the frame tracked last
         self.cam = camera_from_config(config.camera)
         self.resolution = tuple(config.camera.resolution)
-        self.R_bc = config.camera.R_bc
+        self.R_bc, self.p_bc = config.camera.R_bc, config.camera.p_bc
         self.frame_t = sequence.frame_times()
         self.t_imu = imu_frame_times(self.frame_t, config)  # the same on the IMU clock
         self.track_state = None
@@ -441,12 +448,20 @@ class OnlineFrontend:
         self.seconds["read"] += time.perf_counter() - start
         return prepared
 
-    def _rotation(self, k: int, nav: NavState) -> np.ndarray:
-        """``R_cp`` from the previous tracked image's camera to frame ``k``'s."""
-        t0, t1 = float(self.t_imu[self.previous]), float(self.t_imu[k])
+    def _gyro(self, t0: float, t1: float, nav: NavState) -> np.ndarray:
+        """``R_{b0 b1}`` over ``[t0, t1]`` (s, either order) from the gyro less ``nav.bg_b``."""
+        if t1 < t0:
+            return self._gyro(t1, t0, nav).T
         around = imu_around(self.imu, t0, t1)
-        R_b0b1 = gyro_rotation_b(around.t, around.gyro_b, t0, t1, np.asarray(nav.bg_b))
-        return camera_rotation(R_b0b1, self.R_bc)
+        return gyro_rotation_b(around.t, around.gyro_b, t0, t1, np.asarray(nav.bg_b))
+
+    def _motion(self, k: int, nav: NavState) -> tuple[np.ndarray, np.ndarray]:
+        """``R_cp`` and ``p_cp`` (m) from the previous tracked image's camera to frame ``k``'s."""
+        t0, t1 = float(self.t_imu[self.previous]), float(self.t_imu[k])
+        R_b0b1 = self._gyro(t0, t1, nav)
+        R_nb0 = rotation_of_quaternion(nav.q_nb) @ self._gyro(float(nav.t), t0, nav)
+        p_cp = camera_translation(R_nb0, R_b0b1, nav.v_n, t1 - t0, self.p_bc, self.R_bc)
+        return camera_rotation(R_b0b1, self.R_bc), p_cp
 
     def __call__(self, k: int, nav: NavState | None):
         image = self._image(k)
@@ -454,9 +469,9 @@ class OnlineFrontend:
         if self.track_state is None:
             self.track_state, tracks = initial_state(self.tracker, self.cam, image)
         else:  # nav None: before the filter runs (dynamic initialization), no prediction
-            R_cp = None if nav is None else self._rotation(k, nav)
+            R_cp, p_cp = (None, None) if nav is None else self._motion(k, nav)
             self.track_state, tracks = track_frame(self.tracker, self.cam, self.track_state,
-                                                   image, R_cp)
+                                                   image, R_cp, p_cp)
         self.previous = k
         self.seconds["frontend"] += time.perf_counter() - start
         self.featureless_frames += int(len(tracks.ids) < 10)

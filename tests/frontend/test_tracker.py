@@ -6,15 +6,19 @@ import pytest
 
 from msckf_jax.config import default_config_path, load_config
 from msckf_jax.core.camera import camera_from_config
+from msckf_jax.core.geometry import quat_normalize, quat_to_rot
 from msckf_jax.datasets import shipped
 from msckf_jax.datasets.euroc import iter_images
 from msckf_jax.frontend import features
 from msckf_jax.frontend.prediction import (
     camera_rotation,
+    camera_translation,
     gyro_rotation_b,
     homogeneous,
     predict_normalized,
     predict_pixels,
+    rotation_of_quaternion,
+    triangulated_depths,
 )
 from msckf_jax.frontend.ransac import epipolar_distance, two_point_ransac
 from msckf_jax.frontend.tracker import (
@@ -225,6 +229,41 @@ def test_prediction_uses_depth_and_translation_when_given():
     f_c = R_cp @ np.array([0.3, 0.4, 1.0])  # unknown depth: rotation only
     np.testing.assert_allclose(xy_c[1], f_c[:2] / f_c[2], atol=1e-15)
     assert in_front.all()
+
+
+def test_camera_translation_is_the_previous_camera_origin_in_the_current_camera():
+    """Against the two camera poses themselves: ``R_nc1^T (p_nc0 - p_nc1)``, the body at
+    ``p_n + v dt`` and the camera at ``p_bc`` (lever arm) in it."""
+    rng = np.random.default_rng(3)
+    q = np.asarray(quat_normalize(rng.normal(size=4)))
+    R_nb0 = rotation_of_quaternion(q)
+    np.testing.assert_allclose(R_nb0, np.asarray(quat_to_rot(q)), atol=1e-15)
+    R_b0b1 = cv2.Rodrigues(np.array([0.2, -0.1, 0.3]))[0]
+    v_n, dt, p_n0 = np.array([1.5, -0.4, 0.2]), 0.05, np.array([3.0, 1.0, 1.2])
+    R_bc, p_bc = CAMERA_CONFIG.R_bc, CAMERA_CONFIG.p_bc
+    R_nb1, p_n1 = R_nb0 @ R_b0b1, p_n0 + v_n * dt
+    p_nc0, p_nc1 = p_n0 + R_nb0 @ p_bc, p_n1 + R_nb1 @ p_bc
+    expected = (R_nb1 @ R_bc).T @ (p_nc0 - p_nc1)
+    np.testing.assert_allclose(camera_translation(R_nb0, R_b0b1, v_n, dt, p_bc, R_bc),
+                               expected, atol=1e-15)
+
+
+def test_depths_are_triangulated_from_a_tracks_first_ray_and_its_baseline():
+    """Points seen from two cameras: the depth in the current one exactly; NaN without
+    parallax (no baseline, or the origin unknown) and for a point behind."""
+    rng = np.random.default_rng(4)
+    R_cp, p_cp = cv2.Rodrigues(np.array([0.05, -0.1, 0.02]))[0], np.array([0.3, -0.1, 0.05])
+    X_p = np.column_stack([rng.uniform(-1, 1, (6, 2)), rng.uniform(1.0, 8.0, 6)])
+    X_c = X_p @ R_cp.T + p_cp
+    ray_c = (X_p / X_p[:, 2:]) @ R_cp.T  # the first ray, rotated into the current camera
+    base_c = np.tile(p_cp, (6, 1))
+    xy_c = X_c[:, :2] / X_c[:, 2:]
+    depth = triangulated_depths(ray_c, base_c, xy_c, np.radians(0.5))
+    np.testing.assert_allclose(depth, X_c[:, 2], rtol=1e-12)
+    none = triangulated_depths(ray_c, np.zeros((6, 3)), xy_c, np.radians(0.5))
+    unknown = triangulated_depths(ray_c, np.full((6, 3), np.nan), xy_c, np.radians(0.5))
+    behind = triangulated_depths(ray_c, -base_c, xy_c, 0.0)  # the baseline reversed
+    assert np.isnan(none).all() and np.isnan(unknown).all() and np.isnan(behind).all()
 
 
 def test_blank_frames_lose_tracks_and_ids_stay_unique(frames):

@@ -13,16 +13,18 @@ import numpy as np
 import pytest
 
 from msckf_jax.core.filter import make_filter
-from msckf_jax.core.geometry import quat_to_rot, so3_log
-from msckf_jax.core.state import ATT, POS, VEL, initial_state
+from msckf_jax.core.geometry import quat_to_rot, rot_to_quat, so3_log
+from msckf_jax.core.state import ATT, POS, VEL, initial_state, nav_state
 from msckf_jax.datasets.sequence import ImuSamples
 from msckf_jax.errors import InputError
 from msckf_jax.pipeline.initialization import nav_state_at
-from msckf_jax.pipeline.online import ObserveAhead, packed, unpacked
+from msckf_jax.pipeline.online import ObserveAhead, OnlineFrontend, packed, unpacked
 from msckf_jax.pipeline.planning import frame_chunks, frames_by_index
 from msckf_jax.pipeline.progress import LogProgress, progress_bar
 from msckf_jax.pipeline.runs import execute, peak_memory_mb
 from msckf_jax.sim import sequence, trajectory
+from msckf_jax.sim.features import camera_poses
+from msckf_jax.sim.imu import ideal_imu
 
 
 def test_a_frames_outputs_come_back_exactly_from_one_vector():
@@ -214,3 +216,40 @@ def test_propagation_across_an_imu_gap_covers_the_unknown_motion(config):
             print(f"gap {length_s} s at {t_gap} s: NEES {nees:.2f}, with the IMU's noise "
                   f"{nees_imu:.0f}")
             assert nees < 27.9 and (length_s < 0.5 or nees_imu > 100.0)
+
+
+class _FrameTimes:
+    """A `Sequence`'s frame times at 20 Hz, without images (what `OnlineFrontend._motion`
+    reads)."""
+
+    def frame_times(self):
+        return np.arange(1.0, 19.0, 0.05)
+
+    def frames(self):
+        return iter(())
+
+
+def test_the_online_prediction_is_the_camera_motion_between_two_images(config):
+    """On a figure-eight flight with an ideal IMU, from the estimate of an earlier frame (the
+    host reads frames back two behind): ``R_cp`` exactly (the gyro carries the estimate's
+    attitude to the previous image), ``p_cp`` (the velocity held constant, the lever arm
+    rotated) to what the change of velocity since that estimate moves it (4e-5 and 4e-4 m of
+    0.11 m)."""
+    traj = trajectory.figure_eight(20.0, R_bc=config.camera.R_bc)
+    t_imu = np.arange(0.0, 20.0, 0.005)
+    imu = ImuSamples(t_imu, *ideal_imu(traj, t_imu, config.imu.gravity))
+    frontend = OnlineFrontend(_FrameTimes(), config, imu)
+    frontend.close()
+    frontend.previous, k = 100, 101
+    t = frontend.t_imu
+    s = trajectory.evaluate(traj, np.array([t[98], t[100], t[101]]))
+    R_nc, p_nc = camera_poses(s.R_nb, s.p_n, config.camera)
+    expected_R, expected_p = R_nc[2].T @ R_nc[1], R_nc[2].T @ (p_nc[1] - p_nc[2])
+    for j, bound in ((1, 0.002), (0, 0.02)):  # the estimate at the previous image, two before
+        nav = nav_state(s.t[j], np.asarray(rot_to_quat(s.R_nb[j])), s.v_n[j], s.p_n[j])
+        R_cp, p_cp = frontend._motion(k, nav)
+        np.testing.assert_allclose(R_cp, expected_R, atol=1e-6)  # the gyro's integration
+        error = np.linalg.norm(p_cp - expected_p)
+        print(f"estimate from {s.t[1] - s.t[j]:.2f} s before: |p_cp| {np.linalg.norm(p_cp):.4f} m, "
+              f"error {error:.2e} m")
+        assert error < bound * np.linalg.norm(expected_p)  # measured: 0.04 %, 0.4 %
