@@ -1,8 +1,9 @@
-"""``msckf-jax bench``: timings of the frontend by stage, propagation, one frame's update and a
-whole step-by-step replay (with 0, 25 and 50 landmark slots by default), the compiled scan
-replay with its gradient, Monte-Carlo batches (`replay_batch`: vmapped on a GPU, one run after
-another on a CPU), and the whole ``msckf-jax run`` process on
-a rendered recording, first run (empty compilation cache) and second (this CPU).
+"""``msckf-jax bench``: timings of the frontend by stage, its KLT prediction's survival on a
+rendered sideways slide (rotation alone, and with the translation), propagation, one frame's
+update and a whole step-by-step replay (with 0, 25 and 50 landmark slots by default), the
+compiled scan replay with its gradient, Monte-Carlo batches (`replay_batch`: vmapped on a GPU,
+one run after another on a CPU), and the whole ``msckf-jax run`` process on a rendered
+recording, first run (empty compilation cache) and second (this CPU).
 
 The frontend part plays the shipped EuRoC V1_01 frames (752x480) forwards and backwards, so
 every step tracks the previous image; the first steps warm up the compiled camera functions
@@ -43,6 +44,7 @@ from msckf_jax.pipeline.online import run_tracks
 from msckf_jax.pipeline.planning import imu_chunks
 from msckf_jax.pipeline.replay import prepare, replay_batch, replay_program
 from msckf_jax.pipeline.sweep import monte_carlo_on_dask
+from msckf_jax.sim.slide import sideways_slide, step_survival
 
 STAGES = ("pyramid", "track", "align", "ransac", "detect")
 
@@ -76,6 +78,22 @@ def bench_frontend(config, passes: int = 4, warmup: int = 5) -> dict:
     result["frontend_total_ms"] = float(np.median(ms.sum(axis=1)))
     result["frontend_frames"] = len(rows)
     result["frontend_tracks"] = float(np.median(counts))
+    return result
+
+
+def bench_prediction(config, steps_m=(0.1, 0.2, 0.3), frames=8) -> dict:
+    """The KLT prediction on a rendered camera sliding sideways past a wall 2.5 m ahead
+    (`sim.slide`) at ``steps_m`` (m per frame): the tracks surviving each step and the
+    ``track`` stage's ms per frame (prediction, KLT both ways; OpenCV's iterations are not
+    reported, the stage's time stands for them), with the rotation alone and with the
+    translation and the tracks' own depths."""
+    result = {}
+    for step in steps_m:
+        slide = sideways_slide(config.camera, frames, step)
+        for name, translation in (("rotation", False), ("translation", True)):
+            run = step_survival(config.camera, slide, translation)
+            result[f"prediction_{step:g}m_{name}_survival"] = run.survival
+            result[f"prediction_{step:g}m_{name}_track_ms"] = run.track_ms
     return result
 
 
@@ -254,7 +272,7 @@ def bench_end_to_end(seconds: float = 60.0) -> dict:
 
 def run_bench(args) -> int:
     config = load_config(default_config_path())
-    parts = [bench_frontend, bench_propagation]
+    parts = [bench_frontend, bench_prediction, bench_propagation]
     for landmarks in args.landmarks:  # the cost of SLAM features: on_frame and a whole replay
         parts += [lambda c, n=landmarks: {**bench_on_frame(with_filter(c, max_slam_features=n)),
                                           **bench_replay(with_filter(c, max_slam_features=n))}]

@@ -14,6 +14,7 @@ from msckf_jax.frontend.tracker import TrackerConfig, initial_state, track_frame
 from msckf_jax.sim.features import camera_poses, project
 from msckf_jax.sim.render import make_scene, pixel_rays, ray_hits, render_frame
 from msckf_jax.sim.sequence import room_box
+from msckf_jax.sim.slide import sideways_slide, step_survival
 from msckf_jax.sim.trajectory import evaluate, trajectory_from_file
 
 CAMERA_CONFIG = load_config(default_config_path()).camera
@@ -85,28 +86,15 @@ def test_tracks_stay_on_their_points(tracked):
     assert len(old) > 3000 and median < 0.1 and p95 < 0.6
 
 
+
 def test_translation_and_depths_keep_tracks_under_fast_sideways_motion():
     """A camera sliding 0.2 m per frame past a textured wall 2.5 m ahead (no rotation): with
     the rotation alone the tracks' parallax (about 35 px a frame) is left to KLT, and 0.81 of
     them survived each step; with the translation each track's depth from its own rays (a
     new one's from the others' median) predicts it, and 0.93 survived (the first step is the
     same: no track has a depth yet)."""
-    scene = make_scene(0, np.array([-3.0, -4.0, 0.0]), np.array([2.5, 8.0, 3.0]))
-    R_nc = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # looking along x
-    p_nc = [np.array([0.0, 0.2 * k, 1.5]) for k in range(8)]
-    rays, cam = pixel_rays(CAMERA_CONFIG), camera_from_config(CAMERA_CONFIG)
-    config = TrackerConfig()
-    images = [render_frame(scene, R_nc, p, rays, rng=k) for k, p in enumerate(p_nc)]
-    survival = {}
-    for translation in (False, True):
-        state, _ = initial_state(config, cam, images[0])
-        steps = []
-        for k in range(1, len(images)):
-            p_cp = R_nc.T @ (p_nc[k - 1] - p_nc[k]) if translation else None
-            ids = state.ids
-            state, out = track_frame(config, cam, state, images[k], np.eye(3), p_cp)
-            steps.append(np.mean(np.isin(ids, out.ids)))
-        survival[translation] = np.mean(steps[1:])
-    print(f"steps 2-7 survival: rotation only {survival[False]:.3f}, "
-          f"with translation {survival[True]:.3f}")
-    assert survival[False] < 0.86 and survival[True] > 0.9
+    slide = sideways_slide(CAMERA_CONFIG, 8, 0.2)
+    rotation, translation = (step_survival(CAMERA_CONFIG, slide, t).survival
+                             for t in (False, True))
+    print(f"steps 2-7 survival: rotation only {rotation:.3f}, with translation {translation:.3f}")
+    assert rotation < 0.86 and translation > 0.9
