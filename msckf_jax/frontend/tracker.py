@@ -58,6 +58,8 @@ class TrackerConfig:
     ransac_iterations: int = 64  # two-point hypotheses per frame
     depth_min_parallax_deg: float = 0.5  # a track's rays this far apart give it a depth
     depth_min_m: float = 0.1  # a nearer depth is not believed (the prediction: rotation only)
+    retry_lost_fraction: float = 0.1  # more of the tracks lost with the translation's
+    #                                   prediction: those tried again with the rotation's
     use_clahe: bool = False  # contrast-limited histogram equalization before the pyramid
     clahe_clip: float = 2.0  # CLAHE clip limit
     clahe_tiles: int = 8  # CLAHE tiles across each dimension
@@ -201,11 +203,21 @@ def _grid(config: TrackerConfig, cam: Camera):
 
 def _track(config, cam, state, image, R_cp, p_cp, timings) -> TrackerState:
     """S3.3-S3.5: tracks of ``state`` moved into the new image, outliers removed; each kept
-    track's ray and base carried into the new camera (`_carried`)."""
+    track's ray and base carried into the new camera (`_carried`). A velocity wrong by the
+    same amount every frame scales the depths with it and predicts the same pixels; one that
+    changes from frame to frame does not (a camera sliding 5 cm a frame, 20 cm of random
+    error added to each translation: 0.63 of the tracks survived a step, 0.98 with the
+    rotation alone), hence the retry from the rotation's prediction (0.94)."""
     with _stage(timings, "track"):
         depth_p = None if p_cp is None else _depths(config, state)
         uv_guess = predict_pixels(cam, state.uv, state.xy_n, R_cp, p_cp, depth_p)
         uv_new, ok = klt_forward_backward(config, state.image, image, state.uv, uv_guess)
+        lost = np.flatnonzero(~ok)
+        if p_cp is not None and len(lost) > config.retry_lost_fraction * len(ok):
+            # so many lost that the velocity may be wrong: those again from the rotation's
+            uv_new[lost], ok[lost] = klt_forward_backward(
+                config, state.image, image, state.uv[lost],
+                predict_pixels(cam, state.uv[lost], state.xy_n[lost], R_cp))
         ok &= _inside(uv_new, cam.resolution)
     with _stage(timings, "align"):
         state, uv_new = _align(config, state, image, uv_new, ok)

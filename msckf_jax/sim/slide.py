@@ -41,15 +41,18 @@ def sideways_slide(camera: CameraConfig, frames: int, step_m: float,
 
 
 def step_survival(camera: CameraConfig, slide: Slide, translation: bool,
-                  config: TrackerConfig | None = None) -> Survival:
+                  config: TrackerConfig | None = None, error_m: float = 0.0) -> Survival:
     """Track ``slide`` with the true rotation (identity) and, with ``translation``, the true
-    ``p_cp`` (the tracker's own depths). The first step is left out of the survival: no
-    track has a depth before it."""
+    ``p_cp`` plus a random error of ``error_m`` (m, std per axis, drawn anew each frame: a
+    velocity gone wrong), the tracker's own depths. The first step is left out of the
+    survival: no track has a depth before it."""
     config, cam = config or TrackerConfig(), camera_from_config(camera)
     state, _ = initial_state(config, cam, slide.images[0])
     steps, track_s = [], []
+    rng = np.random.default_rng(0)
     for k in range(1, len(slide.images)):
-        p_cp = R_NC.T @ (slide.p_nc[k - 1] - slide.p_nc[k]) if translation else None
+        p_cp = (R_NC.T @ (slide.p_nc[k - 1] - slide.p_nc[k]) + rng.normal(scale=error_m, size=3)
+                if translation else None)
         ids, timings = state.ids, {}
         state, out = track_frame(config, cam, state, slide.images[k], np.eye(3), p_cp,
                                  timings=timings)

@@ -98,3 +98,18 @@ def test_translation_and_depths_keep_tracks_under_fast_sideways_motion():
                              for t in (False, True))
     print(f"steps 2-7 survival: rotation only {rotation:.3f}, with translation {translation:.3f}")
     assert rotation < 0.86 and translation > 0.9
+
+
+def test_a_translation_wrong_from_frame_to_frame_costs_few_tracks():
+    """A filter gone wrong: 20 cm of random error on every frame's translation of a camera
+    sliding 5 cm a frame. The depths, triangulated with the earlier errors, do not predict
+    this frame's (0.63 of the tracks survived a step without the retry, 0.98 with the
+    rotation alone); the tracks lost are tried again from the rotation's prediction (0.94)."""
+    slide = sideways_slide(CAMERA_CONFIG, 10, 0.05)
+    rotation = step_survival(CAMERA_CONFIG, slide, False).survival
+    wrong = step_survival(CAMERA_CONFIG, slide, True, error_m=0.2).survival
+    unguarded = step_survival(CAMERA_CONFIG, slide, True, TrackerConfig(retry_lost_fraction=1.0),
+                              error_m=0.2).survival
+    print(f"survival: rotation only {rotation:.3f}, wrong translation {wrong:.3f}, "
+          f"without the retry {unguarded:.3f}")
+    assert unguarded < 0.8 and wrong > 0.9 and rotation > 0.95
