@@ -99,14 +99,15 @@ def quat_normalize(q):
     return jnp.where(q[..., :1] < 0.0, -q, q)
 
 
-def quat_to_rot(q_ab):
-    """Rotation matrix ``R_ab`` of a unit quaternion ``q_ab``."""
+def quat_to_rot(q_ab, xp=jnp):
+    """Rotation matrix ``R_ab`` of a unit quaternion ``q_ab``; ``xp`` numpy: on the host, with
+    no device program (the online frontend's, once per frame)."""
     w, x, y, z = (q_ab[..., i] for i in range(4))
-    return jnp.stack(
+    return xp.stack(
         [
-            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+            xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
         ],
         axis=-2,
     )

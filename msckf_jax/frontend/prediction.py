@@ -39,17 +39,6 @@ def camera_rotation(R_b0_b1: np.ndarray, R_bc: np.ndarray) -> np.ndarray:
     return R_bc.T @ R_b0_b1.T @ R_bc
 
 
-def rotation_of_quaternion(q_ab) -> np.ndarray:
-    """``R_ab`` (3, 3) of the unit Hamilton quaternion ``q_ab`` [w, x, y, z] (host-side numpy,
-    no device program)."""
-    w, x, y, z = np.asarray(q_ab, dtype=np.float64)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def camera_translation(R_nb0, R_b0b1, v_n, dt_s: float, p_bc, R_bc) -> np.ndarray:
     """``p_cp`` (3,) m: the previous camera's origin in the current camera frame, for a body at
     attitude ``R_nb0`` at the previous image, rotating by ``R_b0b1`` and moving at a constant

@@ -17,6 +17,7 @@ import numpy as np
 from msckf_jax.config import Config, FilterConfig
 from msckf_jax.core.camera import camera_from_config
 from msckf_jax.core.filter import Filter, make_filter
+from msckf_jax.core.geometry import quat_to_rot
 from msckf_jax.core.slam import landmark_positions
 from msckf_jax.core.state import (
     CORE_DIM,
@@ -33,12 +34,7 @@ from msckf_jax.core.state import (
 from msckf_jax.datasets.sequence import ImuSamples, Sequence, prefetched
 from msckf_jax.datasets.tracks import TrackSequence
 from msckf_jax.errors import InputError
-from msckf_jax.frontend.prediction import (
-    camera_rotation,
-    camera_translation,
-    gyro_rotation_b,
-    rotation_of_quaternion,
-)
+from msckf_jax.frontend.prediction import camera_rotation, camera_translation, gyro_rotation_b
 from msckf_jax.frontend.tracker import (
     PreparedImage,
     TrackerConfig,
@@ -459,7 +455,7 @@ class OnlineFrontend:
         """``R_cp`` and ``p_cp`` (m) from the previous tracked image's camera to frame ``k``'s."""
         t0, t1 = float(self.t_imu[self.previous]), float(self.t_imu[k])
         R_b0b1 = self._gyro(t0, t1, nav)
-        R_nb0 = rotation_of_quaternion(nav.q_nb) @ self._gyro(float(nav.t), t0, nav)
+        R_nb0 = quat_to_rot(np.asarray(nav.q_nb), np) @ self._gyro(float(nav.t), t0, nav)
         p_cp = camera_translation(R_nb0, R_b0b1, nav.v_n, t1 - t0, self.p_bc, self.R_bc)
         return camera_rotation(R_b0b1, self.R_bc), p_cp
 

@@ -17,7 +17,6 @@ from msckf_jax.frontend.prediction import (
     homogeneous,
     predict_normalized,
     predict_pixels,
-    rotation_of_quaternion,
     triangulated_depths,
 )
 from msckf_jax.frontend.ransac import epipolar_distance, two_point_ransac
@@ -236,7 +235,7 @@ def test_camera_translation_is_the_previous_camera_origin_in_the_current_camera(
     ``p_n + v dt`` and the camera at ``p_bc`` (lever arm) in it."""
     rng = np.random.default_rng(3)
     q = np.asarray(quat_normalize(rng.normal(size=4)))
-    R_nb0 = rotation_of_quaternion(q)
+    R_nb0 = quat_to_rot(q, np)  # on the host, as the online frontend takes it
     np.testing.assert_allclose(R_nb0, np.asarray(quat_to_rot(q)), atol=1e-15)
     R_b0b1 = cv2.Rodrigues(np.array([0.2, -0.1, 0.3]))[0]
     v_n, dt, p_n0 = np.array([1.5, -0.4, 0.2]), 0.05, np.array([3.0, 1.0, 1.2])
